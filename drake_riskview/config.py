@@ -1,0 +1,299 @@
+"""Typed configuration: one dataclass per part, nested in a `Scenario`.
+
+Read and written with Drake's ``yaml_load_typed`` / ``yaml_dump_typed``; unknown keys are
+errors. Every tunable number of the algorithms lives here, with its unit, never as a literal in
+the code. Each section is owned by one module (named in its docstring); add fields there.
+"""
+
+# No `from __future__ import annotations`: Drake's yaml loader needs real (not string) types.
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drake_riskview.errors import ConfigError
+
+PACKAGE_ROOT = Path(__file__).resolve().parent
+MODELS_DIR = PACKAGE_ROOT.parent / "models"
+SCENARIOS_DIR = MODELS_DIR / "scenarios"
+DEFAULT_SCENARIO = SCENARIOS_DIR / "default_apartment.yaml"
+
+
+# ------------------------------------------------------------------------------------------------
+# Scene, robot and camera (owned by scenes.py / robot.py)
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class SceneConfig:
+    """Which world to load (scenes.py).
+
+    kind: "apartment" (the embedded default), "office" (Drake's quadrotor office + floor),
+      "procedural" (generated from `seed`), "mesh" (a triangle-mesh file), or "sdf" (any
+      SDFormat/URDF/.dmd.yaml file through Drake's parser).
+    file: model or mesh file for kinds "mesh" and "sdf": a path (relative to the scenario file)
+      or a ``package://drake_riskview/...`` URL.
+    """
+
+    kind: str = "apartment"
+    file: str = ""
+    seed: int = 0
+    # Pose of a mesh scene in W: x, y, z (metres), roll, pitch, yaw (radians); and its scale.
+    mesh_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    mesh_scale: float = 1.0
+    # Procedural generator: overall footprint (metres) and number of rooms.
+    procedural_size: list[float] = field(default_factory=lambda: [10.0, 8.0])
+    procedural_rooms: int = 4
+    # Evaluation / planning bounds of the world, x-y (metres). Empty = taken from the scene.
+    bounds_min: list[float] = field(default_factory=list)
+    bounds_max: list[float] = field(default_factory=list)
+
+
+@dataclass
+class RobotConfig:
+    """The kinematic mobile base (robot.py)."""
+
+    radius: float = 0.25  # metres, footprint for clearance and occupancy
+    body_z_min: float = 0.1  # metres above the floor: the lowest obstacle height that matters
+    body_z_max: float = 1.2  # metres: the top of the robot's body
+    speed: float = 0.5  # metres / second along the local path
+    yaw_rate: float = 1.5  # radians / second when turning to a view
+
+
+@dataclass
+class CameraConfig:
+    """The forward-facing RGB-D camera (robot.py / camera.py)."""
+
+    width: int = 160
+    height: int = 120
+    fov_y: float = math.radians(60.0)  # radians
+    near: float = 0.1  # metres
+    far: float = 8.0  # metres
+    # Mount on the base: x, y, z (metres) in B, and pitch (radians, positive looks down).
+    mount_xyz: list[float] = field(default_factory=lambda: [0.15, 0.0, 0.6])
+    mount_pitch: float = 0.0
+
+
+# ------------------------------------------------------------------------------------------------
+# Mapping and rendering (owned by mapping.py / render.py)
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class RenderConfig:
+    """The differentiable splat renderer (render.py)."""
+
+    backend: str = "auto"  # "torch" (CPU), "gsplat" (CUDA), or "auto" (gsplat when CUDA is present)
+    background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # RGB in [0, 1]
+    min_alpha: float = 1.0 / 255.0  # contributions below this are dropped
+    max_alpha: float = 0.99  # per-splat alpha clamp
+    sigma_extent: float = 3.0  # splat footprint half-width in 2-D standard deviations
+    eps2d: float = 0.3  # pixels², low-pass dilation of projected covariances (as 3DGS)
+
+
+@dataclass
+class MappingConfig:
+    """Online Gaussian-splat mapping from RGB-D keyframes (mapping.py)."""
+
+    seed_stride: int = 4  # pixels: back-project every stride-th pixel to seed splats
+    depth_weight: float = 1.0  # ψ in L = L1(C) + ψ L1(D)
+    iterations_per_keyframe: int = 30
+    window: int = 4  # keyframes optimised together (current + overlapping past ones)
+    lr_means: float = 1e-3
+    lr_scales: float = 5e-3
+    lr_opacities: float = 5e-2
+    lr_colors: float = 2.5e-2
+    init_opacity: float = 0.9
+    densify_alpha: float = 0.5  # add splats where rendered alpha is below this
+    densify_depth_error: float = 0.1  # metres: or where depth is off by more than this
+    prune_opacity: float = 0.005
+    prune_scale: float = 0.5  # metres: splats larger than this are pruned
+    pose_noise_xyz: float = 0.0  # metres, std of simulated pose noise (robustness studies)
+    pose_noise_rot: float = 0.0  # radians
+    max_splats: int = 200_000
+    seed: int = 0
+
+
+# ------------------------------------------------------------------------------------------------
+# Risk and planning (owned by avar.py / risk_field.py / observed.py / planning.py)
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class RiskConfig:
+    """AV@R risk field and observed space (risk_field.py, observed.py)."""
+
+    epsilon: float = 0.05  # AV@R tail probability in (0, 1)
+    grid_spacing: float = 0.1  # metres
+    mode: str = "ground"  # "ground" (2-D over body heights) or "aerial" (3-D)
+    min_opacity: float = 0.1  # splats below this opacity are not obstacles
+    anisotropic: bool = False
+    unknown_is_unsafe: bool = True  # never plan through cells no depth ray has observed
+
+
+@dataclass
+class PlanningConfig:
+    """Safe local planning: safe set, proxy subgoal, A*, forward mask (planning.py)."""
+
+    gamma: float = 0.45  # metres: safe set Q^f = {α ≥ γ}
+    region_margin: float = 1.5  # metres around each reference segment
+    proxy_radius: float = 1.0  # δ, metres
+    proxy_radius_growth: float = 1.5  # δ multiplier per exploration retry
+    max_explore_retries: int = 4
+    connectivity: int = 8  # 4 / 8 in 2-D, 6 / 26 in 3-D
+    risk_penalty: float = 0.0  # extra cost per metre × (γ / α) on top of length
+    waypoint_spacing: float = 0.5  # metres between local waypoints taken from the A* path
+    mask_beta1: float = 1.5  # metres: r_mask = β₁ exp(−β₂ α)
+    mask_beta2: float = 1.0  # 1 / metres
+
+
+# ------------------------------------------------------------------------------------------------
+# Next-best view (owned by fisher.py / eig.py / nbv.py)
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class NbvConfig:
+    """Fisher-information next-best-view on S¹ (fisher.py, eig.py, nbv.py)."""
+
+    enabled: bool = True
+    param_set: str = "fast"  # "fast" = means + opacity; "full" = + colour + log-scale
+    lambda_c: float = 0.0  # λ_c added to each numerator term
+    lambda_p: float = 0.1  # λ_p added to the prior (0.1 AG-SLAM preset, 1e-6 FisherRF preset)
+    weight_a: float = 1.0  # v = a exp(−b d_g)
+    weight_b: float = 0.5  # 1 / metres
+    unreachable_distance: float = -1.0  # metres for splats with no graph path; < 0 = Euclidean
+    render_scale: float = 0.5  # NBV renders at this fraction of the camera resolution
+    solver: str = "gradient"  # "gradient" | "snopt" | "ipopt" | "nlopt"
+    seeds: int = 4  # multi-start yaws
+    step_size: float = 0.5  # η, radians per unit normalised gradient
+    max_iterations: int = 10
+    min_gain: float = 1e-3  # early stop: relative EIG gain of a step below this
+    minibatch: int = 0  # 0 = all masked splats; else a random subset of this size
+    optimize_pitch: bool = False
+    pitch_limit: float = math.radians(20.0)  # radians
+    seed: int = 0
+
+
+# ------------------------------------------------------------------------------------------------
+# The loop and its outputs (owned by systems/ and experiments.py)
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class LoopConfig:
+    """Algorithm 1 under Drake's Simulator (systems/)."""
+
+    control_period: float = 0.1  # seconds between controller updates
+    capture_period: float = 0.5  # seconds between keyframes while driving
+    max_sim_time: float = 600.0  # seconds of simulated time before giving up
+    goal_tolerance: float = 0.3  # metres
+
+
+@dataclass
+class Scenario:
+    """A whole experiment: the world, the reference path, the robot and every algorithm setting."""
+
+    name: str = "unnamed"
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    # Coarse reference path z_0 (start) … z_M (goal): x, y in metres (z for aerial mode).
+    reference_waypoints: list[list[float]] = field(default_factory=list)
+    start_yaw: float = 0.0  # radians
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    risk: RiskConfig = field(default_factory=RiskConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    nbv: NbvConfig = field(default_factory=NbvConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    # Directory of the file this scenario was read from (set by load_scenario; not in YAML).
+    source_dir: str = ""
+
+
+def load_scenario(path: str | os.PathLike | None = None, *, data: str | None = None) -> Scenario:
+    """Read a `Scenario` from a YAML file (or a YAML string), rejecting unknown keys.
+
+    Raises ConfigError naming the file and the problem (missing file, malformed YAML, unknown
+    key, wrong type, invalid value).
+    """
+    from pydrake.common.yaml import yaml_load_typed
+
+    where = "<string>" if data is not None else str(path)
+    if data is None:
+        path = Path(DEFAULT_SCENARIO if path is None else path)
+        if not path.is_file():
+            raise ConfigError(
+                f"scenario file {path} does not exist; shipped scenarios are in {SCENARIOS_DIR}"
+            )
+    try:
+        if data is not None:
+            scenario = yaml_load_typed(schema=Scenario, data=data)
+        else:
+            scenario = yaml_load_typed(schema=Scenario, filename=str(path))
+    except Exception as e:  # Drake raises RuntimeError / yaml errors with useful text
+        raise ConfigError(
+            f"cannot read scenario {where}: {e}\n(check the key names and value types against "
+            f"drake_riskview/config.py; unknown keys are rejected)"
+        ) from None
+    if data is None:
+        scenario.source_dir = str(Path(path).resolve().parent)
+    validate_scenario(scenario, where)
+    return scenario
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The scenario as YAML (without the derived `source_dir`)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(dataclasses.replace(scenario, source_dir=""))
+
+
+def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
+    """Check value ranges that types cannot express; raise ConfigError naming the field."""
+
+    def bad(field_name: str, msg: str):
+        raise ConfigError(f"{where}: {field_name} {msg}")
+
+    if len(s.reference_waypoints) < 2:
+        bad("reference_waypoints", "needs at least a start and a goal ([[x, y], [x, y], ...])")
+    dims = {len(w) for w in s.reference_waypoints}
+    if not dims <= {2, 3} or len(dims) != 1:
+        bad("reference_waypoints", f"entries must all be [x, y] or all [x, y, z], got {s.reference_waypoints}")
+    if not all(math.isfinite(v) for w in s.reference_waypoints for v in w):
+        bad("reference_waypoints", "contains a non-finite value")
+    if s.scene.kind not in ("apartment", "office", "procedural", "mesh", "sdf"):
+        bad("scene.kind", f"is {s.scene.kind!r}; use apartment, office, procedural, mesh or sdf")
+    if s.scene.kind in ("mesh", "sdf") and not s.scene.file:
+        bad("scene.file", f"is required for scene.kind {s.scene.kind!r}")
+    if len(s.scene.mesh_pose) != 6:
+        bad("scene.mesh_pose", "must be [x, y, z, roll, pitch, yaw]")
+    if s.robot.radius <= 0:
+        bad("robot.radius", f"must be positive metres, got {s.robot.radius}")
+    if not s.robot.body_z_min < s.robot.body_z_max:
+        bad("robot.body_z_min", "must be below robot.body_z_max")
+    if s.camera.width < 1 or s.camera.height < 1:
+        bad("camera.width/height", "must be positive")
+    if not 0.0 < s.camera.fov_y < math.pi:
+        bad("camera.fov_y", f"must be in (0, pi) radians, got {s.camera.fov_y}")
+    if not 0.0 < s.camera.near < s.camera.far:
+        bad("camera.near", "must satisfy 0 < near < far")
+    if len(s.camera.mount_xyz) != 3:
+        bad("camera.mount_xyz", "must be [x, y, z] metres")
+    if not 0.0 < s.risk.epsilon < 1.0:
+        bad("risk.epsilon", f"must be in (0, 1), got {s.risk.epsilon}")
+    if s.risk.grid_spacing <= 0:
+        bad("risk.grid_spacing", "must be positive metres")
+    if s.risk.mode not in ("ground", "aerial"):
+        bad("risk.mode", f"is {s.risk.mode!r}; use ground or aerial")
+    if s.planning.connectivity not in (4, 8, 6, 26):
+        bad("planning.connectivity", "must be 4 or 8 (2-D), 6 or 26 (3-D)")
+    if s.nbv.param_set not in ("fast", "full"):
+        bad("nbv.param_set", f"is {s.nbv.param_set!r}; use fast or full")
+    if s.nbv.solver not in ("gradient", "snopt", "ipopt", "nlopt"):
+        bad("nbv.solver", f"is {s.nbv.solver!r}; use gradient, snopt, ipopt or nlopt")
+    if s.render.backend not in ("auto", "torch", "gsplat"):
+        bad("render.backend", f"is {s.render.backend!r}; use auto, torch or gsplat")
+
+
+def resolve_path(scenario: Scenario, file: str) -> Path:
+    """A file named in a scenario: ``package://drake_riskview/...`` maps into models/; relative
+    paths are relative to the scenario file's directory (or the working directory)."""
+    prefix = "package://drake_riskview/"
+    if file.startswith(prefix):
+        return MODELS_DIR / file[len(prefix):]
+    p = Path(file)
+    if not p.is_absolute() and scenario.source_dir:
+        p = Path(scenario.source_dir) / p
+    return p

@@ -1,0 +1,21 @@
+"""Exception types for bad input: each message names the problem and the fix."""
+
+
+class RiskviewError(Exception):
+    """Base class of drake_riskview's user-facing errors."""
+
+
+class ConfigError(RiskviewError, ValueError):
+    """A scenario or config file is malformed, has unknown keys, or holds invalid values."""
+
+
+class SceneError(RiskviewError, ValueError):
+    """A scene cannot be built: missing files, bad meshes, waypoints outside or inside obstacles."""
+
+
+class MapFileError(RiskviewError, ValueError):
+    """A splat map file (.ply) is missing, truncated or malformed."""
+
+
+class InputError(RiskviewError, ValueError):
+    """An array argument has the wrong shape, dtype or non-finite values."""

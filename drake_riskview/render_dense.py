@@ -1,0 +1,107 @@
+"""Brute-force dense splat compositor: the slow, obviously-correct reference for `render.py`.
+
+It evaluates every (pixel, splat) pair — O(H·W·N) memory — so it is only for tiny test scenes
+(a few dozen splats, tens of pixels per side). The fast renderer must match it; both follow the
+same contract, stated here once:
+
+* Splat i (activated parameters): mean μ_i [3] (m, world), covariance Σ_i = R S² Rᵀ from scales
+  [3] (m) and unit quaternion (w, x, y, z), opacity o_i ∈ (0, 1), colour c_i ∈ [0, 1]³.
+* Camera: `PinholeCamera` intrinsics, pose X_WC (Drake frames: +z forward, +x right, +y down).
+  p_C = R_CW (μ − p_WC); splats with z ≤ near are culled.
+* Projection (EWA, as 3DGS): mean2d = (fx x/z + cx, fy y/z + cy) in pixels (pixel centres at
+  integers); Σ2D = J R_CW Σ R_WC Jᵀ + eps2d·I, J = [[fx/z, 0, −fx x/z²], [0, fy/z, −fy y/z²]].
+* Pair (p, i) contributes iff its Mahalanobis² d ᵀ Σ2D⁻¹ d ≤ k² (k = sigma_extent) and
+  α_pi = min(max_alpha, o_i exp(−½ dᵀ Σ2D⁻¹ d)) ≥ min_alpha, with d = pixel − mean2d.
+* Compositing front to back in order of the splat's camera depth z_i:
+  w_pi = α_pi Π_{j before i} (1 − α_pj); rgb = Σ w c + (1 − A) bg; depth = Σ w z (expected
+  depth, not normalised by A); alpha A = Σ w.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from drake_riskview.camera import PinholeCamera
+
+
+def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (w, x, y, z) [N, 4] (normalised here) to rotation matrices [N, 3, 3]."""
+    q = quats / quats.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(-1, 3, 3)
+
+
+def covariance_3d(scales: torch.Tensor, quats: torch.Tensor | None) -> torch.Tensor:
+    """Σ = R diag(s²) Rᵀ. scales: [N, 3] or [N, 1] (isotropic) metres; quats: [N, 4] or None."""
+    s2 = scales.expand(-1, 3) ** 2 if scales.shape[-1] == 1 else scales**2
+    if quats is None:
+        return torch.diag_embed(s2)
+    R = quat_to_rotmat(quats)
+    return R @ torch.diag_embed(s2) @ R.transpose(-1, -2)
+
+
+def render_dense(
+    means: torch.Tensor,  # [N, 3] metres, world frame
+    scales: torch.Tensor,  # [N, 3] or [N, 1] metres (std per axis)
+    quats: torch.Tensor | None,  # [N, 4] (w, x, y, z) or None for axis-aligned / isotropic
+    opacities: torch.Tensor,  # [N] in (0, 1)
+    colors: torch.Tensor,  # [N, 3] in [0, 1]
+    camera: PinholeCamera,
+    X_WC: torch.Tensor,  # [4, 4] camera pose in world
+    *,
+    background=(0.0, 0.0, 0.0),
+    sigma_extent: float = 3.0,
+    eps2d: float = 0.3,
+    min_alpha: float = 1.0 / 255.0,
+    max_alpha: float = 0.99,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Render (rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) by brute force; differentiable."""
+    dtype = means.dtype
+    X_WC = torch.as_tensor(X_WC, dtype=dtype)
+    R_CW = X_WC[:3, :3].T
+    p_C = (means - X_WC[:3, 3]) @ R_CW.T
+    keep = p_C[:, 2] > camera.near
+    p_C, o, c = p_C[keep], opacities[keep], colors[keep]
+    cov_W = covariance_3d(scales[keep], None if quats is None else quats[keep])
+    x, y, z = p_C.unbind(-1)
+    zeros = torch.zeros_like(z)
+    J = torch.stack(
+        [
+            torch.stack([camera.fx / z, zeros, -camera.fx * x / z**2], -1),
+            torch.stack([zeros, camera.fy / z, -camera.fy * y / z**2], -1),
+        ],
+        dim=-2,
+    )  # [N, 2, 3]
+    cov2d = J @ R_CW @ cov_W @ R_CW.T @ J.transpose(-1, -2)
+    cov2d = cov2d + eps2d * torch.eye(2, dtype=dtype)
+    mean2d = torch.stack([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy], -1)
+
+    order = torch.argsort(z)
+    mean2d, cov2d, o, c, z = mean2d[order], cov2d[order], o[order], c[order], z[order]
+    conic = torch.linalg.inv(cov2d)  # [N, 2, 2]
+
+    v, u = torch.meshgrid(
+        torch.arange(camera.height, dtype=dtype), torch.arange(camera.width, dtype=dtype),
+        indexing="ij",
+    )
+    pix = torch.stack([u.reshape(-1), v.reshape(-1)], -1)  # [P, 2]
+    d = pix[:, None, :] - mean2d[None, :, :]  # [P, N, 2]
+    maha = torch.einsum("pni,nij,pnj->pn", d, conic, d)
+    alpha = torch.clamp(o[None, :] * torch.exp(-0.5 * maha), max=max_alpha)
+    valid = (maha <= sigma_extent**2) & (alpha >= min_alpha)
+    alpha = torch.where(valid, alpha, torch.zeros_like(alpha))
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1 - alpha[:, :-1]], 1), 1)
+    w = alpha * trans  # [P, N]
+    acc = w.sum(1)
+    bg = torch.as_tensor(background, dtype=dtype)
+    rgb = w @ c + (1 - acc)[:, None] * bg
+    depth = w @ z
+    H, W = camera.height, camera.width
+    return rgb.reshape(H, W, 3), depth.reshape(H, W), acc.reshape(H, W)
