@@ -1,0 +1,392 @@
+"""Differentiable RGB-D splat renderer on the CPU (torch autograd), with gsplat as a CUDA option.
+
+Same contract as `render_dense.py` (its docstring states it once: near culling, EWA projection with
+``eps2d`` dilation, the k-σ ellipse and ``min_alpha`` rules, front-to-back compositing by camera
+depth, un-normalised expected depth), but sparse: instead of every (pixel, splat) pair it lists only
+the pairs inside each splat's bounding box, vectorised:
+
+1. project the splats (``project_gaussians``), sort them by camera depth;
+2. per splat, the box of pixels that can pass both rules: the ellipse dᵀΣ⁻¹d ≤ r² with
+   r² = min(k², 2 ln(o / min_alpha)) (beyond it α < min_alpha) has half-widths r√Σxx, r√Σyy;
+3. enumerate the box pixels of all splats at once (repeat_interleave), keep the pairs that pass
+   the exact rules, stable-sort them by pixel (the depth order survives inside each pixel);
+4. transmittance T = exp(segmented exclusive cumsum of log(1 − α)) (the cumsum in float64, so a
+   long run of pairs does not lose precision in float32), weights w = α T;
+5. composite with ``index_add``.
+
+Gradients flow to every splat tensor and to ``X_WC`` (through p_C and the rotation of Σ).
+``fisher.py`` uses the internal `PairCapture` hook to get per-(pixel, splat) gradients.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+
+from drake_riskview.camera import PinholeCamera
+from drake_riskview.config import RenderConfig
+from drake_riskview.errors import InputError
+from drake_riskview.render_dense import quat_to_rotmat
+
+# Relative slack on the pixel boxes (box only; the exact rules decide afterwards), so a pair on
+# the ellipse boundary is never lost to rounding of the box bounds.
+_BOX_SLACK = 1e-6
+
+
+class RenderOutput(NamedTuple):
+    rgb: torch.Tensor  # [H, W, 3] in [0, 1] (plus background)
+    depth: torch.Tensor  # [H, W] metres, expected depth Σ w z (not normalised by alpha)
+    alpha: torch.Tensor  # [H, W] accumulated opacity Σ w
+
+
+@dataclass
+class Projected:
+    """Splats projected into one camera, only those in front of the near plane, sorted by depth."""
+
+    index: torch.Tensor  # [n] long, rows of the input arrays, in front-to-back order
+    mean2d: torch.Tensor  # [n, 2] pixels (u, v), pixel centres at integers
+    cov2d: torch.Tensor  # [n, 3] pixels², (Σxx, Σxy, Σyy) including eps2d
+    conic: torch.Tensor  # [n, 3] (A, B, C) of Σ2D⁻¹: maha = A dx² + 2 B dx dy + C dy²
+    depth: torch.Tensor  # [n] metres, camera z
+
+
+@dataclass
+class PairCapture:
+    """Internal hook for fisher.py: the rasterizer stores its per-(pixel, splat) tensors here.
+
+    With ``detach=True`` each pair gets its own detached leaf copy of its splat's projected
+    quantities, so ∂(pixel output)/∂(pair copy) is exactly that pixel's gradient. With
+    ``detach=False`` the pair tensors stay in the graph (for create_graph / d/dX_WC uses) and
+    gradients can still be taken w.r.t. them as non-leaf inputs.
+    """
+
+    detach: bool = True
+    pix: torch.Tensor | None = None  # [M] long, flat pixel index v·W + u
+    sid: torch.Tensor | None = None  # [M] long, row in the Projected arrays
+    feats: torch.Tensor | None = None  # [M, FEAT_DIM] per-pair features (layout: FEAT_* slices)
+
+
+def _check_inputs(means, scales, quats, opacities, colors, X_WC) -> None:
+    n = means.shape[0] if means.ndim == 2 else -1
+    if means.ndim != 2 or means.shape[1] != 3:
+        raise InputError(f"means must be [N, 3], got {tuple(means.shape)}")
+    if scales.ndim != 2 or scales.shape[0] != n or scales.shape[1] not in (1, 3):
+        raise InputError(f"scales must be [N, 1] or [N, 3] with N={n}, got {tuple(scales.shape)}")
+    if quats is not None and tuple(quats.shape) != (n, 4):
+        raise InputError(f"quats must be [N, 4] (w, x, y, z) or None, got {tuple(quats.shape)}")
+    if tuple(opacities.shape) != (n,):
+        raise InputError(f"opacities must be [N] with N={n}, got {tuple(opacities.shape)}")
+    if tuple(colors.shape) != (n, 3):
+        raise InputError(f"colors must be [N, 3] with N={n}, got {tuple(colors.shape)}")
+    if tuple(X_WC.shape) != (4, 4):
+        raise InputError(f"X_WC must be a [4, 4] pose, got {tuple(X_WC.shape)}")
+
+
+def project_gaussians(
+    means: torch.Tensor,  # [N, 3] metres, world frame
+    scales: torch.Tensor,  # [N, 1] (isotropic) or [N, 3] metres
+    quats: torch.Tensor | None,  # [N, 4] (w, x, y, z) or None (isotropic / axis-aligned)
+    camera: PinholeCamera,
+    X_WC: torch.Tensor,  # [4, 4] camera pose in world
+    eps2d: float,
+) -> Projected:
+    """EWA projection of the splats in front of the near plane, sorted front to back."""
+    R_CW = X_WC[:3, :3].T
+    p_C = (means - X_WC[:3, 3]) @ R_CW.T  # [N, 3]
+    index = torch.nonzero(p_C[:, 2].detach() > camera.near).squeeze(1)
+    index = index[torch.argsort(p_C[index, 2].detach())]
+    p_C, s = p_C[index], scales[index]
+    x, y, z = p_C.unbind(-1)
+    # J = [[a, 0, b], [0, c, d]]
+    iz = 1.0 / z
+    a, c = camera.fx * iz, camera.fy * iz
+    b, d = -camera.fx * x * iz * iz, -camera.fy * y * iz * iz
+    zeros = torch.zeros_like(z)
+    J = torch.stack([torch.stack([a, zeros, b], -1), torch.stack([zeros, c, d], -1)], -2)  # [n,2,3]
+    if quats is None and s.shape[1] == 1:
+        # Σ_C = s² R_CW R_CWᵀ (= s² I for a true rotation; kept general so ∂/∂X_WC matches).
+        M = R_CW @ R_CW.T
+        JM = J @ M  # [n, 2, 3]
+        cov = (JM * J).sum(-1)  # diagonal entries [n, 2]
+        cxy = (JM[:, 0] * J[:, 1]).sum(-1)
+        s2 = s[:, 0] ** 2
+        sxx, sxy, syy = s2 * cov[:, 0], s2 * cxy, s2 * cov[:, 1]
+    else:
+        s3 = s.expand(-1, 3)
+        A = R_CW if quats is None else R_CW @ quat_to_rotmat(quats[index])  # [(n,)3, 3]
+        Wm = A * s3[:, None, :]  # [n, 3, 3] = R_CW R diag(s)
+        T = J @ Wm  # [n, 2, 3]
+        sxx, sxy, syy = (T[:, 0] ** 2).sum(-1), (T[:, 0] * T[:, 1]).sum(-1), (T[:, 1] ** 2).sum(-1)
+    sxx, syy = sxx + eps2d, syy + eps2d
+    det = sxx * syy - sxy * sxy
+    conic = torch.stack([syy / det, -sxy / det, sxx / det], -1)
+    mean2d = torch.stack([a * x + camera.cx, c * y + camera.cy], -1)
+    return Projected(index, mean2d, torch.stack([sxx, sxy, syy], -1), conic, z)
+
+
+# Column layout of the per-splat / per-pair feature rows the rasterizer gathers in one go.
+FEAT_MEAN2D, FEAT_CONIC, FEAT_OPACITY, FEAT_COLOR, FEAT_DEPTH = (
+    slice(0, 2), slice(2, 5), slice(5, 6), slice(6, 9), slice(9, 10)
+)
+FEAT_DIM = 10
+
+
+def _maha(d: torch.Tensor, conic: torch.Tensor) -> torch.Tensor:
+    """dᵀ Σ⁻¹ d for d [M, 2] and conic (A, B, C) [M, 3]."""
+    dx, dy = d[:, 0], d[:, 1]
+    return conic[:, 0] * dx * dx + 2.0 * conic[:, 1] * dx * dy + conic[:, 2] * dy * dy
+
+
+def _enumerate_pairs(
+    mean2d: torch.Tensor,  # [n, 2] pixels (detached)
+    cov2d: torch.Tensor,  # [n, 3] (detached)
+    conic: torch.Tensor,  # [n, 3] (detached)
+    opac: torch.Tensor,  # [n] (detached)
+    H: int,
+    W: int,
+    sigma_extent: float,
+    min_alpha: float,
+    max_alpha: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Candidate (pixel, splat) pairs, sorted by pixel then by splat (= depth order).
+
+    A superset (by a tiny slack) of the pairs that pass the contract's rules: per splat, per
+    pixel row of its ellipse dᵀΣ⁻¹d ≤ r², the exact column interval of that row. The caller
+    applies the exact rules. Returns pix [M] (flat v·W + u) and sid [M] (projected row), long.
+    """
+    dev = mean2d.device
+    empty = torch.zeros(0, dtype=torch.long, device=dev)
+    n = mean2d.shape[0]
+    if n == 0 or max_alpha < min_alpha:
+        return empty, empty
+    f64 = torch.float64
+    mx, my = mean2d[:, 0].to(f64), mean2d[:, 1].to(f64)
+    A, B, C = conic.to(f64).unbind(-1)
+    o = opac.to(f64)
+    # Radius² beyond which α < min_alpha, capped by the k-σ rule, plus slack.
+    r2 = torch.clamp(2.0 * torch.log(torch.clamp(o / min_alpha, min=1.0)), max=sigma_extent**2)
+    r2 = r2 * (1.0 + _BOX_SLACK) + _BOX_SLACK
+    ok = (o >= min_alpha) & torch.isfinite(mx) & torch.isfinite(my) & (A > 0) & (C > 0)
+    ry = torch.sqrt(r2 * cov2d[:, 2].to(f64))
+    v0 = torch.ceil(my - ry).clamp(min=0)
+    v1 = torch.floor(my + ry).clamp(max=H - 1)
+    bh = torch.where(ok & (v1 >= v0), v1 - v0 + 1, torch.zeros_like(v0)).long()
+    R = int(bh.sum())
+    if R == 0:
+        return empty, empty
+    rs = torch.repeat_interleave(torch.arange(n, device=dev), bh, output_size=R)  # row -> splat
+    row_start = torch.cumsum(bh, 0) - bh
+    vr = v0[rs] + (torch.arange(R, device=dev) - row_start[rs]).to(f64)
+    dy = vr - my[rs]
+    Ar, Br = A[rs], B[rs]
+    disc = (r2[rs] - (C[rs] - Br * Br / Ar) * dy * dy) / Ar
+    half = torch.sqrt(torch.clamp(disc, min=0.0)) + _BOX_SLACK
+    centre = mx[rs] - Br * dy / Ar
+    u0 = torch.ceil(centre - half).clamp(min=0)
+    u1 = torch.floor(centre + half).clamp(max=W - 1)
+    bw = torch.where((disc >= 0) & (u1 >= u0), u1 - u0 + 1, torch.zeros_like(u0)).long()
+    M = int(bw.sum())
+    if M == 0:
+        return empty, empty
+    start = torch.cumsum(bw, 0) - bw
+    base = vr.long() * W + u0.long() - start
+    pix = torch.repeat_interleave(base, bw, output_size=M) + torch.arange(M, device=dev)
+    sid = torch.repeat_interleave(rs, bw, output_size=M)
+    # Pairs were generated in depth order; a stable sort by pixel keeps it within each pixel.
+    pix, order = torch.sort(pix.int(), stable=True)
+    return pix.long(), sid[order]
+
+
+def _pixel_grid(H: int, W: int, dtype, device) -> torch.Tensor:
+    """[H·W, 2] (u, v) pixel-centre coordinates in flat order."""
+    v, u = torch.meshgrid(
+        torch.arange(H, dtype=dtype, device=device), torch.arange(W, dtype=dtype, device=device),
+        indexing="ij",
+    )
+    return torch.stack([u.reshape(-1), v.reshape(-1)], -1)
+
+
+def splat_features(proj: Projected, opacities: torch.Tensor, colors: torch.Tensor) -> torch.Tensor:
+    """[n, FEAT_DIM] rows (mean2d, conic, opacity, colour, depth) in proj order."""
+    return torch.cat([proj.mean2d, proj.conic, opacities[:, None], colors, proj.depth[:, None]], 1)
+
+
+def composite_pairs(
+    pix: torch.Tensor,  # [M] long, sorted, flat pixel index
+    feats: torch.Tensor,  # [M, FEAT_DIM] per-pair splat features
+    camera: PinholeCamera,
+    *,
+    background: torch.Tensor,  # [3]
+    sigma_extent: float,
+    min_alpha: float,
+    max_alpha: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Front-to-back compositing of per-pixel-sorted pairs: flat (rgb [P,3], depth [P], acc [P]).
+
+    Pairs failing the contract's rules get α = 0 (they then change nothing)."""
+    H, W = camera.height, camera.width
+    P = H * W
+    dtype, dev = feats.dtype, feats.device
+    uv = _pixel_grid(H, W, dtype, dev)[pix]
+    maha = _maha(uv - feats[:, FEAT_MEAN2D], feats[:, FEAT_CONIC])
+    alpha = torch.clamp(feats[:, 5] * torch.exp(-0.5 * maha), max=max_alpha)
+    valid = (maha.detach() <= sigma_extent**2) & (alpha.detach() >= min_alpha)
+    alpha = torch.where(valid, alpha, torch.zeros_like(alpha))
+    log1m = torch.log1p(-alpha).to(torch.float64)
+    excl = torch.cumsum(log1m, 0) - log1m  # Σ over all earlier pairs (any pixel)
+    counts = torch.bincount(pix, minlength=P)
+    first = (torch.cumsum(counts, 0) - counts).clamp(max=max(pix.shape[0] - 1, 0))
+    base = excl[first][pix] if pix.shape[0] else excl  # Σ over pairs of earlier pixels
+    w = alpha * torch.exp(excl - base).to(dtype)
+    vals = torch.cat([feats[:, FEAT_COLOR], feats[:, FEAT_DEPTH], torch.ones_like(alpha)[:, None]], 1)
+    out = torch.zeros(P, 5, dtype=dtype, device=dev).index_add(0, pix, w[:, None] * vals)
+    acc = out[:, 4]
+    rgb = out[:, :3] + (1.0 - acc)[:, None] * background
+    return rgb, out[:, 3], acc
+
+
+def rasterize_projected(
+    proj: Projected,
+    opacities: torch.Tensor,  # [n] in (0, 1), in proj order
+    colors: torch.Tensor,  # [n, 3] in [0, 1], in proj order
+    camera: PinholeCamera,
+    *,
+    background: torch.Tensor,  # [3]
+    sigma_extent: float,
+    min_alpha: float,
+    max_alpha: float,
+    capture: PairCapture | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Composite projected splats; returns flat (rgb [P, 3], depth [P], alpha [P])."""
+    pix, sid = _enumerate_pairs(
+        proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(), opacities.detach(),
+        camera.height, camera.width, sigma_extent, min_alpha, max_alpha,
+    )
+    feats = splat_features(proj, opacities, colors)[sid]  # [M, FEAT_DIM]
+    if capture is not None:
+        if capture.detach:
+            feats = feats.detach().requires_grad_(True)
+        capture.pix, capture.sid, capture.feats = pix, sid, feats
+    return composite_pairs(
+        pix, feats, camera, background=background, sigma_extent=sigma_extent,
+        min_alpha=min_alpha, max_alpha=max_alpha,
+    )
+
+
+def render_gaussians(
+    means: torch.Tensor,  # [N, 3] metres, world frame
+    scales: torch.Tensor,  # [N, 3] or [N, 1] metres (std per axis)
+    quats: torch.Tensor | None,  # [N, 4] (w, x, y, z) or None for axis-aligned / isotropic
+    opacities: torch.Tensor,  # [N] in (0, 1)
+    colors: torch.Tensor,  # [N, 3] in [0, 1]
+    camera: PinholeCamera,
+    X_WC: torch.Tensor,  # [4, 4] camera pose in world
+    *,
+    background=(0.0, 0.0, 0.0),
+    sigma_extent: float = 3.0,
+    eps2d: float = 0.3,
+    min_alpha: float = 1.0 / 255.0,
+    max_alpha: float = 0.99,
+    capture: PairCapture | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Render (rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) on the CPU; differentiable.
+
+    Same contract and defaults as `render_dense.render_dense`. ``capture`` is an internal hook
+    for fisher.py (see `PairCapture`).
+    """
+    dtype = means.dtype
+    X_WC = torch.as_tensor(X_WC, dtype=dtype, device=means.device)
+    _check_inputs(means, scales, quats, opacities, colors, X_WC)
+    proj = project_gaussians(means, scales, quats, camera, X_WC, eps2d)
+    bg = torch.as_tensor(background, dtype=dtype, device=means.device)
+    rgb, depth, acc = rasterize_projected(
+        proj, opacities[proj.index], colors[proj.index], camera, background=bg,
+        sigma_extent=sigma_extent, min_alpha=min_alpha, max_alpha=max_alpha, capture=capture,
+    )
+    H, W = camera.height, camera.width
+    return rgb.reshape(H, W, 3), depth.reshape(H, W), acc.reshape(H, W)
+
+
+# ------------------------------------------------------------------------------------------------
+# Optional gsplat CUDA backend
+# ------------------------------------------------------------------------------------------------
+def gsplat_available() -> bool:
+    """True when gsplat imports and CUDA is present (gsplat has no CPU rasterizer)."""
+    if not torch.cuda.is_available():
+        return False
+    try:
+        import gsplat  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+def gsplat_camera(camera: PinholeCamera, X_WC: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Drake camera -> gsplat (viewmat [4, 4] world-to-camera, K [3, 3]).
+
+    Both use +z forward, +x right, +y down (OpenCV), so the viewmat is X_CW = X_WC⁻¹ (built
+    differentiably from R and p). gsplat puts pixel centres at +0.5, ours at integers, so its
+    principal point is ours + 0.5.
+    """
+    R_CW = X_WC[:3, :3].T
+    p_CW = -R_CW @ X_WC[:3, 3]
+    top = torch.cat([R_CW, p_CW[:, None]], 1)
+    bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=X_WC.dtype, device=X_WC.device)
+    viewmat = torch.cat([top, bottom], 0)
+    K = torch.tensor(
+        [[camera.fx, 0.0, camera.cx + 0.5], [0.0, camera.fy, camera.cy + 0.5], [0.0, 0.0, 1.0]],
+        dtype=X_WC.dtype, device=X_WC.device,
+    )
+    return viewmat, K
+
+
+def render_gaussians_gsplat(
+    means, scales, quats, opacities, colors, camera: PinholeCamera, X_WC, *,
+    background=(0.0, 0.0, 0.0), eps2d: float = 0.3,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """gsplat's CUDA rasterizer with our conventions. Same outputs; close to (not bit-equal with)
+    the contract: gsplat uses its own 3.33σ tiles and alpha cut-offs. Float32, CUDA tensors."""
+    from gsplat import rasterization
+
+    if not gsplat_available():
+        raise InputError("the gsplat backend needs CUDA; use RenderConfig.backend='torch' on a CPU")
+    dev = means.device
+    X_WC = torch.as_tensor(X_WC, dtype=means.dtype, device=dev)
+    viewmat, K = gsplat_camera(camera, X_WC)
+    s3 = scales.expand(-1, 3) if scales.shape[1] == 1 else scales
+    if quats is None:
+        quats = torch.zeros(means.shape[0], 4, dtype=means.dtype, device=dev)
+        quats[:, 0] = 1.0
+    bg = torch.as_tensor(background, dtype=means.dtype, device=dev)
+    img, alpha, _ = rasterization(
+        means, quats, s3, opacities, colors, viewmat[None], K[None], camera.width, camera.height,
+        near_plane=camera.near, eps2d=eps2d, render_mode="RGB+D", backgrounds=bg[None],
+    )
+    return img[0, ..., :3], img[0, ..., 3], alpha[0, ..., 0]
+
+
+def render_map(gmap, camera: PinholeCamera, X_WC, cfg: RenderConfig | None = None) -> RenderOutput:
+    """Render a `GaussianMap` with the settings of a `RenderConfig` (default: RenderConfig())."""
+    cfg = RenderConfig() if cfg is None else cfg
+    if cfg.backend not in ("auto", "torch", "gsplat"):
+        raise InputError(f"RenderConfig.backend is {cfg.backend!r}; use auto, torch or gsplat")
+    use_gsplat = cfg.backend == "gsplat" or (
+        cfg.backend == "auto" and gmap.means.is_cuda and gsplat_available()
+    )
+    args = (gmap.means, gmap.scales(), gmap.quats, gmap.opacities(), gmap.colors(), camera, X_WC)
+    if use_gsplat:
+        return RenderOutput(*render_gaussians_gsplat(*args, background=cfg.background, eps2d=cfg.eps2d))
+    return RenderOutput(
+        *render_gaussians(
+            *args, background=cfg.background, sigma_extent=cfg.sigma_extent, eps2d=cfg.eps2d,
+            min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
+        )
+    )
+
+
+__all__ = [
+    "RenderOutput", "Projected", "PairCapture", "project_gaussians", "rasterize_projected",
+    "render_gaussians", "render_gaussians_gsplat", "gsplat_camera", "gsplat_available", "render_map",
+]

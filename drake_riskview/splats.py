@@ -1,0 +1,396 @@
+"""The Gaussian-splat map: raw parameters on torch tensors, and standard 3DGS ``.ply`` read/write.
+
+`GaussianMap` holds the *raw* (optimised) parameters — log-scales, opacity logits, SH
+coefficients — like 3DGS does, and gives the activated views (`scales`, `opacities`, `colors`)
+the renderer takes. Isotropic splats (one scale, no rotation) are the default; anisotropic
+splats carry 3 log-scales and optionally a quaternion. Only the degree-0 colour is rendered;
+higher SH bands (`sh_rest`) are read from files and kept so a round trip loses nothing.
+
+Maps are values: `select`, `remove`, `add` and `clone` return new maps (tensors are copied or
+indexed, never shared for writing), so callers write ``gmap = gmap.add(new)``.
+
+`.ply` layout (the 3DGS ecosystem's, binary little endian, all float32): ``x y z nx ny nz
+f_dc_0..2 f_rest_0..(3K-1) opacity scale_0..2 rot_0..3``, f_rest channel-major (all K
+coefficients of R, then G, then B), opacity as a logit, scales as logs, rot as (w, x, y, z).
+Isotropic maps are written with three equal scales and the identity rotation; on reading, a
+file whose every row has three equal scales and exactly (1, 0, 0, 0) rotation loads as an
+isotropic map, and a file with identity rotations everywhere loads with ``quats=None``. So a
+float32 map → file → map → file round trip is bit-exact in both directions.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from drake_riskview.atomic import write_bytes
+from drake_riskview.errors import InputError, MapFileError
+
+SH_C0 = 0.28209479177387814  # degree-0 real spherical-harmonic constant 1 / (2 √π)
+PRIOR_KEYS = ("means", "opacities", "colors", "log_scales")
+
+
+def rgb_to_sh0(rgb: torch.Tensor) -> torch.Tensor:
+    """Inverse of the degree-0 colour activation: [N, 3] colour in [0, 1] -> sh0 [N, 3]."""
+    return (rgb - 0.5) / SH_C0
+
+
+def _logit(p: torch.Tensor) -> torch.Tensor:
+    return torch.log(p) - torch.log1p(-p)
+
+
+class GaussianMap:
+    """A set of N Gaussian splats (raw parameters; see the module docstring).
+
+    Attributes (torch tensors on one device, one float dtype):
+      means [N, 3] metres, world frame; log_scales [N, 1] (isotropic) or [N, 3], log metres;
+      quats [N, 4] (w, x, y, z) or None (isotropic / axis-aligned); opacity_logits [N];
+      sh0 [N, 3] (3DGS f_dc); sh_rest [N, K, 3] (higher SH bands, K may be 0);
+      fisher_prior: dict key -> [N, d] running Fisher prior per parameter block (keys
+      PRIOR_KEYS; shapes means [N,3], opacities [N,1], colors [N,3], log_scales like log_scales).
+    """
+
+    def __init__(
+        self,
+        means: torch.Tensor,  # [N, 3] metres
+        log_scales: torch.Tensor,  # [N, 1] or [N, 3] log metres
+        opacity_logits: torch.Tensor,  # [N]
+        sh0: torch.Tensor,  # [N, 3]
+        sh_rest: torch.Tensor | None = None,  # [N, K, 3]
+        quats: torch.Tensor | None = None,  # [N, 4] (w, x, y, z)
+        fisher_prior: dict[str, torch.Tensor] | None = None,
+    ):
+        n = means.shape[0] if means.ndim == 2 else -1
+        if means.ndim != 2 or means.shape[1] != 3:
+            raise InputError(f"means must be [N, 3], got {tuple(means.shape)}")
+        if log_scales.ndim != 2 or log_scales.shape[0] != n or log_scales.shape[1] not in (1, 3):
+            raise InputError(f"log_scales must be [N, 1] or [N, 3] (N={n}), got {tuple(log_scales.shape)}")
+        if tuple(opacity_logits.shape) != (n,):
+            raise InputError(f"opacity_logits must be [N] (N={n}), got {tuple(opacity_logits.shape)}")
+        if tuple(sh0.shape) != (n, 3):
+            raise InputError(f"sh0 must be [N, 3] (N={n}), got {tuple(sh0.shape)}")
+        if sh_rest is None:
+            sh_rest = means.new_zeros(n, 0, 3)
+        if sh_rest.ndim != 3 or sh_rest.shape[0] != n or sh_rest.shape[2] != 3:
+            raise InputError(f"sh_rest must be [N, K, 3] (N={n}), got {tuple(sh_rest.shape)}")
+        if quats is not None and tuple(quats.shape) != (n, 4):
+            raise InputError(f"quats must be [N, 4] (w, x, y, z) or None, got {tuple(quats.shape)}")
+        if quats is not None and log_scales.shape[1] == 1:
+            raise InputError("an isotropic map (log_scales [N, 1]) has no rotation; pass quats=None")
+        self.means, self.log_scales, self.opacity_logits = means, log_scales, opacity_logits
+        self.sh0, self.sh_rest, self.quats = sh0, sh_rest, quats
+        self.fisher_prior = self._zero_prior() if fisher_prior is None else dict(fisher_prior)
+        for k in PRIOR_KEYS:
+            want = (n, self._prior_width(k))
+            got = self.fisher_prior.get(k)
+            if got is None or tuple(got.shape) != want:
+                raise InputError(f"fisher_prior[{k!r}] must be {want}, got {None if got is None else tuple(got.shape)}")
+
+    # -- construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_activated(
+        cls,
+        means: torch.Tensor,  # [N, 3] metres
+        scales: torch.Tensor,  # [N, 1] or [N, 3] metres
+        opacities: torch.Tensor,  # [N] in (0, 1)
+        colors: torch.Tensor,  # [N, 3] in [0, 1]
+        quats: torch.Tensor | None = None,  # [N, 4]
+    ) -> "GaussianMap":
+        """A map from activated values (inverting the activations)."""
+        return cls(means, torch.log(scales), _logit(opacities), rgb_to_sh0(colors), None, quats)
+
+    @classmethod
+    def empty(cls, *, anisotropic: bool = False, dtype=torch.float32, device="cpu") -> "GaussianMap":
+        z = lambda *s: torch.zeros(*s, dtype=dtype, device=device)  # noqa: E731
+        return cls(z(0, 3), z(0, 3 if anisotropic else 1), z(0), z(0, 3), z(0, 0, 3), None)
+
+    def _prior_width(self, key: str) -> int:
+        return {"means": 3, "opacities": 1, "colors": 3, "log_scales": self.log_scales.shape[1]}[key]
+
+    def _zero_prior(self) -> dict[str, torch.Tensor]:
+        n = self.means.shape[0]
+        return {k: self.means.new_zeros(n, self._prior_width(k)) for k in PRIOR_KEYS}
+
+    # -- activated views ------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self.means.shape[0]
+
+    @property
+    def isotropic(self) -> bool:
+        return self.log_scales.shape[1] == 1
+
+    @property
+    def device(self) -> torch.device:
+        return self.means.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.means.dtype
+
+    def scales(self) -> torch.Tensor:
+        """[N, 1 | 3] metres."""
+        return torch.exp(self.log_scales)
+
+    def opacities(self) -> torch.Tensor:
+        """[N] in (0, 1)."""
+        return torch.sigmoid(self.opacity_logits)
+
+    def colors(self) -> torch.Tensor:
+        """[N, 3] degree-0 colour clamp(0.5 + C0·sh0, 0, 1)."""
+        return torch.clamp(0.5 + SH_C0 * self.sh0, 0.0, 1.0)
+
+    def parameters(self) -> dict[str, torch.Tensor]:
+        """The optimisable raw tensors by name (quats only when present; sh_rest excluded)."""
+        p = {"means": self.means, "log_scales": self.log_scales,
+             "opacity_logits": self.opacity_logits, "sh0": self.sh0}
+        if self.quats is not None:
+            p["quats"] = self.quats
+        return p
+
+    def requires_grad_(self, flag: bool = True) -> "GaussianMap":
+        for t in self.parameters().values():
+            t.requires_grad_(flag)
+        return self
+
+    def detach(self) -> "GaussianMap":
+        """A map sharing storage but cut from any autograd graph."""
+        return self._map(lambda t: t.detach())
+
+    # -- set operations (return new maps) -------------------------------------------------------
+    def _map(self, fn, prior_fn=None) -> "GaussianMap":
+        prior_fn = fn if prior_fn is None else prior_fn
+        return GaussianMap(
+            fn(self.means), fn(self.log_scales), fn(self.opacity_logits), fn(self.sh0),
+            fn(self.sh_rest), None if self.quats is None else fn(self.quats),
+            {k: prior_fn(v) for k, v in self.fisher_prior.items()},
+        )
+
+    def clone(self) -> "GaussianMap":
+        """A deep copy, detached from any graph."""
+        return self._map(lambda t: t.detach().clone())
+
+    def to(self, device=None, dtype=None) -> "GaussianMap":
+        """A copy on `device` and/or in float `dtype`."""
+        return self._map(lambda t: t.detach().to(device=device, dtype=dtype))
+
+    def select(self, mask: torch.Tensor) -> "GaussianMap":
+        """The splats where `mask` [N] bool is True (or at long indices [M]); prior follows."""
+        mask = torch.as_tensor(mask, device=self.device)
+        if mask.dtype == torch.bool and tuple(mask.shape) != (len(self),):
+            raise InputError(f"select mask must be bool [N={len(self)}], got {tuple(mask.shape)}")
+        return self._map(lambda t: t.detach()[mask].clone())
+
+    def remove(self, mask: torch.Tensor) -> "GaussianMap":
+        """The map without the splats where `mask` [N] bool is True."""
+        mask = torch.as_tensor(mask, device=self.device, dtype=torch.bool)
+        if tuple(mask.shape) != (len(self),):
+            raise InputError(f"remove mask must be bool [N={len(self)}], got {tuple(mask.shape)}")
+        return self.select(~mask)
+
+    def add(self, other: "GaussianMap") -> "GaussianMap":
+        """This map followed by `other` (same isotropy; SH bands padded with zeros; rotations
+        filled with identity when only one side has them). `other`'s prior is kept (a freshly
+        built map has zeros)."""
+        if self.isotropic != other.isotropic:
+            raise InputError("cannot add an isotropic and an anisotropic map; convert one first")
+        other = other.to(self.device, self.dtype)
+        k = max(self.sh_rest.shape[1], other.sh_rest.shape[1])
+
+        def pad(sh: torch.Tensor) -> torch.Tensor:
+            return torch.cat([sh, sh.new_zeros(sh.shape[0], k - sh.shape[1], 3)], 1)
+
+        def quats_of(m: "GaussianMap") -> torch.Tensor:
+            if m.quats is not None:
+                return m.quats.detach()
+            q = m.means.new_zeros(len(m), 4)
+            q[:, 0] = 1.0
+            return q
+
+        quats = None
+        if self.quats is not None or other.quats is not None:
+            quats = torch.cat([quats_of(self), quats_of(other)])
+        cat = lambda a, b: torch.cat([a.detach(), b.detach()])  # noqa: E731
+        return GaussianMap(
+            cat(self.means, other.means), cat(self.log_scales, other.log_scales),
+            cat(self.opacity_logits, other.opacity_logits), cat(self.sh0, other.sh0),
+            cat(pad(self.sh_rest), pad(other.sh_rest)), quats,
+            {key: cat(self.fisher_prior[key], other.fisher_prior[key]) for key in PRIOR_KEYS},
+        )
+
+    concat = add
+
+    def __repr__(self) -> str:
+        kind = "isotropic" if self.isotropic else ("anisotropic" if self.quats is not None else "axis-aligned")
+        return (f"GaussianMap(N={len(self)}, {kind}, sh_rest K={self.sh_rest.shape[1]}, "
+                f"{self.dtype}, {self.device})")
+
+
+def random_room_map(
+    n: int,
+    *,
+    room_size=(6.0, 5.0, 2.5),  # metres (x, y, z) of a box room with a corner at the origin
+    scale_range=(0.03, 0.08),  # metres, isotropic std drawn log-uniformly
+    seed: int = 0,
+    dtype=torch.float32,
+) -> GaussianMap:
+    """A synthetic map: `n` opaque-ish random splats on the walls, floor and ceiling of a box room,
+    for tests and benchmarks (a camera inside sees realistic coverage)."""
+    g = torch.Generator().manual_seed(seed)
+    L = torch.tensor(room_size, dtype=torch.float64)
+    areas = torch.tensor([L[1] * L[2], L[1] * L[2], L[0] * L[2], L[0] * L[2], L[0] * L[1], L[0] * L[1]])
+    face = torch.multinomial(areas / areas.sum(), n, replacement=True, generator=g)
+    p = torch.rand(n, 3, generator=g, dtype=torch.float64) * L
+    axis, side = face // 2, face % 2
+    p[torch.arange(n), axis] = side.to(torch.float64) * L[axis]
+    lo, hi = math.log(scale_range[0]), math.log(scale_range[1])
+    log_s = lo + (hi - lo) * torch.rand(n, 1, generator=g, dtype=torch.float64)
+    logits = 1.0 + 2.0 * torch.rand(n, generator=g, dtype=torch.float64)
+    sh0 = rgb_to_sh0(torch.rand(n, 3, generator=g, dtype=torch.float64))
+    return GaussianMap(p, log_s, logits, sh0).to(dtype=dtype)
+
+
+# ------------------------------------------------------------------------------------------------
+# .ply I/O
+# ------------------------------------------------------------------------------------------------
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+
+def save_ply(gmap: GaussianMap, path: str | os.PathLike) -> None:
+    """Write `gmap` as a standard 3DGS binary little-endian .ply (float32), atomically."""
+    n, k = len(gmap), gmap.sh_rest.shape[1]
+    names = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+    names += [f"f_rest_{i}" for i in range(3 * k)]
+    names += ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    g = gmap.to("cpu")
+    f32 = lambda t: t.detach().numpy().astype("<f4")  # noqa: E731
+    cols = [f32(g.means), np.zeros((n, 3), "<f4"), f32(g.sh0),
+            f32(g.sh_rest.transpose(1, 2).reshape(n, 3 * k)), f32(g.opacity_logits)[:, None],
+            f32(g.log_scales.expand(n, 3))]
+    if g.quats is None:
+        q = np.zeros((n, 4), "<f4")
+        q[:, 0] = 1.0
+    else:
+        q = f32(g.quats)
+    cols.append(q)
+    data = np.ascontiguousarray(np.concatenate(cols, 1), dtype="<f4")
+    header = "ply\nformat binary_little_endian 1.0\ncomment drake_riskview GaussianMap\n"
+    header += f"element vertex {n}\n" + "".join(f"property float {m}\n" for m in names)
+    header += "end_header\n"
+    write_bytes(path, header.encode("ascii") + data.tobytes())
+
+
+def _parse_header(raw: bytes, path) -> tuple[str, int, list[tuple[str, str]], int]:
+    """(format, vertex count, [(name, numpy type)], body offset) of a PLY header."""
+    if not raw.startswith(b"ply"):
+        raise MapFileError(f"{path} is not a PLY file (it does not start with 'ply')")
+    end = raw.find(b"end_header")
+    if end < 0:
+        raise MapFileError(f"{path}: PLY header has no 'end_header' line (truncated or not a PLY file)")
+    nl = raw.find(b"\n", end)
+    if nl < 0:
+        raise MapFileError(f"{path}: PLY header is truncated after 'end_header'")
+    lines = raw[:end].decode("ascii", errors="replace").replace("\r", "").split("\n")
+    fmt, count, props, current, first = None, None, [], None, None
+    for line in lines[1:]:
+        tok = line.split()
+        if not tok or tok[0] in ("comment", "obj_info"):
+            continue
+        if tok[0] == "format" and len(tok) >= 2:
+            fmt = tok[1]
+        elif tok[0] == "element" and len(tok) == 3:
+            current = tok[1]
+            first = current if first is None else first
+            if current == "vertex":
+                if not re.fullmatch(r"\d+", tok[2]):
+                    raise MapFileError(f"{path}: bad vertex count {tok[2]!r}")
+                count = int(tok[2])
+        elif tok[0] == "property" and current == "vertex":
+            if len(tok) != 3 or tok[1] not in _PLY_TYPES:
+                raise MapFileError(f"{path}: unsupported vertex property line {line!r} (lists are not splat data)")
+            props.append((tok[2], _PLY_TYPES[tok[1]]))
+        elif tok[0] not in ("property", "element"):
+            raise MapFileError(f"{path}: malformed PLY header line {line!r}")
+    if fmt not in ("binary_little_endian", "binary_big_endian", "ascii"):
+        raise MapFileError(f"{path}: unsupported PLY format {fmt!r}; use binary_little_endian, binary_big_endian or ascii")
+    if count is None:
+        raise MapFileError(f"{path}: PLY file has no 'element vertex' (not a splat map)")
+    if first != "vertex":
+        raise MapFileError(f"{path}: the vertex element must come first in a splat .ply")
+    return fmt, count, props, nl + 1
+
+
+def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> GaussianMap:
+    """Read a standard 3DGS .ply (binary either endianness, or ascii) into a `GaussianMap`.
+
+    Raises MapFileError naming the file and the problem (missing, truncated, malformed, missing
+    properties, non-finite values).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MapFileError(f"splat map file {path} does not exist")
+    raw = path.read_bytes()
+    fmt, n, props, offset = _parse_header(raw, path)
+    names = [p for p, _ in props]
+    if len(set(names)) != len(names):
+        raise MapFileError(f"{path}: duplicate vertex property names")
+    need = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0"]
+    missing = [m for m in need if m not in names]
+    if missing:
+        raise MapFileError(f"{path}: missing 3DGS vertex properties {missing} (is it a Gaussian-splat .ply?)")
+    if fmt == "ascii":
+        text = raw[offset:].decode("ascii", errors="replace").split()
+        if len(text) < n * len(props):
+            raise MapFileError(f"{path}: ascii body has {len(text)} values, expected {n * len(props)} (truncated)")
+        try:
+            arr = np.array(text[: n * len(props)], dtype=np.float64).reshape(n, len(props))
+        except ValueError as e:
+            raise MapFileError(f"{path}: ascii body is malformed: {e}") from None
+        rec = {m: arr[:, i].astype(t) for i, (m, t) in enumerate(props)}
+    else:
+        end = "<" if fmt == "binary_little_endian" else ">"
+        dt = np.dtype([(m, end + t) for m, t in props])
+        if len(raw) - offset < n * dt.itemsize:
+            raise MapFileError(
+                f"{path}: truncated: body has {len(raw) - offset} bytes, {n} splats need {n * dt.itemsize}"
+            )
+        arr = np.frombuffer(raw, dtype=dt, count=n, offset=offset)
+        rec = {m: arr[m].astype(arr[m].dtype.newbyteorder("=")) for m in names}
+    col = lambda *ms: np.stack([rec[m] for m in ms], 1).astype(np.float32)  # noqa: E731
+    means = col("x", "y", "z")
+    sh0 = col("f_dc_0", "f_dc_1", "f_dc_2")
+    opac = rec["opacity"].astype(np.float32)
+    scale_names = [m for m in ("scale_0", "scale_1", "scale_2") if m in names]
+    if len(scale_names) not in (1, 3):
+        raise MapFileError(f"{path}: needs scale_0 (isotropic) or scale_0..2, got {scale_names}")
+    scales = col(*scale_names)
+    rest_names = sorted((m for m in names if m.startswith("f_rest_")), key=lambda m: int(m[7:]))
+    if [int(m[7:]) for m in rest_names] != list(range(len(rest_names))) or len(rest_names) % 3:
+        raise MapFileError(f"{path}: f_rest_* properties must be f_rest_0..f_rest_(3K-1)")
+    k = len(rest_names) // 3
+    sh_rest = col(*rest_names).reshape(n, 3, k).transpose(0, 2, 1) if k else np.zeros((n, 0, 3), np.float32)
+    quats = col("rot_0", "rot_1", "rot_2", "rot_3") if all(f"rot_{i}" in names for i in range(4)) else None
+    for name, a in (("positions", means), ("f_dc", sh0), ("opacity", opac), ("scale", scales),
+                    ("rot", quats), ("f_rest", sh_rest)):
+        if a is not None and not np.all(np.isfinite(a)):
+            raise MapFileError(f"{path}: non-finite values in {name}")
+    identity = quats is None or bool(np.all(quats == np.array([1, 0, 0, 0], np.float32)))
+    if quats is not None and identity:
+        quats = None
+    if scales.shape[1] == 3 and identity and bool(np.all(scales == scales[:, :1])):
+        scales = scales[:, :1]
+    if quats is not None and scales.shape[1] == 1:
+        scales = np.repeat(scales, 3, 1)
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=dtype)  # noqa: E731
+    return GaussianMap(t(means), t(scales), t(opac), t(sh0), t(sh_rest), None if quats is None else t(quats))
+
+
+__all__ = ["GaussianMap", "SH_C0", "PRIOR_KEYS", "rgb_to_sh0", "random_room_map", "save_ply", "load_ply"]
