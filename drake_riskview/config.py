@@ -93,9 +93,15 @@ class MappingConfig:
     """Online Gaussian-splat mapping from RGB-D keyframes (mapping.py)."""
 
     seed_stride: int = 4  # pixels: back-project every stride-th pixel to seed splats
+    init_scale_factor: float = 0.6  # initial σ as a fraction of the seed spacing (stride pixels at depth)
     depth_weight: float = 1.0  # ψ in L = L1(C) + ψ L1(D)
     iterations_per_keyframe: int = 30
     window: int = 4  # keyframes optimised together (current + overlapping past ones)
+    views_per_step: int = 1  # views rendered per Adam step: the current one on every other step, then past ones in turn
+    overlap_stride: int = 8  # pixels: subsampling of a keyframe's points for the overlap test
+    overlap_depth_tolerance: float = 0.2  # metres: a point counts as seen by a past keyframe within this depth
+    frustum_margin: float = 1.3  # mapping renders skip splats outside this × the image half-angles
+    min_overlap: float = 0.05  # past keyframes seeing less than this fraction of the current points are skipped
     lr_means: float = 1e-3
     lr_scales: float = 5e-3
     lr_opacities: float = 5e-2
@@ -108,6 +114,7 @@ class MappingConfig:
     pose_noise_xyz: float = 0.0  # metres, std of simulated pose noise (robustness studies)
     pose_noise_rot: float = 0.0  # radians
     max_splats: int = 200_000
+    update_fisher_prior: bool = True  # add each keyframe's full Fisher diagonal to map.fisher_prior
     seed: int = 0
 
 
@@ -124,6 +131,13 @@ class RiskConfig:
     min_opacity: float = 0.1  # splats below this opacity are not obstacles
     anisotropic: bool = False
     unknown_is_unsafe: bool = True  # never plan through cells no depth ray has observed
+    # Ground mode: splats whose mean lies below this height (metres) are the floor, not obstacles.
+    ground_ignore_below: float = 0.05
+    knn_start: int = 16  # risk field: neighbours fetched per point before the exact bound is checked
+    chunk_points: int = 32768  # risk field: grid points evaluated per batch (memory bound)
+    # Observed space (2-D projection over body heights): a column is free when none of its
+    # layers is occupied and at least this fraction of them has been observed free.
+    column_free_fraction: float = 0.5
 
 
 @dataclass
@@ -140,6 +154,10 @@ class PlanningConfig:
     waypoint_spacing: float = 0.5  # metres between local waypoints taken from the A* path
     mask_beta1: float = 1.5  # metres: r_mask = β₁ exp(−β₂ α)
     mask_beta2: float = 1.0  # 1 / metres
+    # Proxy subgoal only among safe cells connected to the start (else the paper's plain argmax
+    # over the safe set in the ball, which may be unreachable).
+    proxy_reachable_only: bool = True
+    max_expansions: int = 0  # A* node expansions before giving up; 0 = no limit (the region bounds it)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -159,9 +177,13 @@ class NbvConfig:
     render_scale: float = 0.5  # NBV renders at this fraction of the camera resolution
     solver: str = "gradient"  # "gradient" | "snopt" | "ipopt" | "nlopt"
     seeds: int = 4  # multi-start yaws
+    refine_top: int = 2  # how many of the best starts are refined by ascent
     step_size: float = 0.5  # η, radians per unit normalised gradient
+    min_step: float = 2e-3  # radians: backtracking gives up below this step
+    armijo: float = 1e-4  # sufficient-increase constant of the backtracking line search
     max_iterations: int = 10
     min_gain: float = 1e-3  # early stop: relative EIG gain of a step below this
+    mp_formulation: str = "angle"  # MathematicalProgram solvers: "angle" (ψ) or "circle" ((c, s), c²+s²=1)
     minibatch: int = 0  # 0 = all masked splats; else a random subset of this size
     optimize_pitch: bool = False
     pitch_limit: float = math.radians(20.0)  # radians
@@ -179,6 +201,16 @@ class LoopConfig:
     capture_period: float = 0.5  # seconds between keyframes while driving
     max_sim_time: float = 600.0  # seconds of simulated time before giving up
     goal_tolerance: float = 0.3  # metres
+    # Extra keyframes while driving between local waypoints, every capture_period (costs mapping
+    # time; the loop always captures at each local waypoint after turning to its NBV yaw).
+    capture_while_driving: bool = False
+    waypoint_tolerance: float = 0.05  # metres: a local waypoint counts as reached
+    yaw_tolerance: float = 0.02  # radians: a view yaw counts as reached
+    seed_views: int = 6  # look-around yaws captured at the start so the safe set is not empty
+    explore_views: int = 6  # look-around yaws when no proxy subgoal exists ("no proxy" case)
+    max_plans_per_waypoint: int = 30  # local plans for one reference waypoint before giving up
+    max_wall_time: float = 0.0  # seconds of wall-clock time before stopping; 0 = no limit
+    risk_margin_m: float = 1.0  # metres: the risk grid extends this far beyond the scene bounds
 
 
 @dataclass

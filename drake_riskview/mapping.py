@@ -1,0 +1,448 @@
+"""Online Gaussian-splat mapping from posed RGB-D keyframes (no Drake imports).
+
+Each keyframe (rgb, depth, X_WC) goes through four steps:
+
+1. **Densify** (seeding on the first frame): render the current map at the new pose; where the
+   rendered alpha is low or the observed surface lies in front of the rendered one by more than
+   ``densify_depth_error``, back-project every ``seed_stride``-th valid pixel to a new isotropic
+   splat: σ = ``init_scale_factor`` · stride · z / f (its pixel footprint at that depth), colour from
+   the RGB (sh0 = (c − 0.5) / C0), opacity ``init_opacity``.
+2. **Optimise** L = L1(C, Ĉ) + ψ·L1(D, D̂) with Adam over a window of keyframes: the current one
+   and up to ``window − 1`` past ones that see most of the current frame's points (projection into
+   the past camera with a depth-consistency test, so walls occlude). Invalid depth (0, ±inf, NaN,
+   outside [near, far]) is masked out of both terms.
+3. **Prune** transparent (opacity < ``prune_opacity``), huge (σ > ``prune_scale``) and never-seen
+   splats (no gradient reached them in any optimisation step since they were added).
+4. **Prior**: add this view's full Fisher diagonal to ``map.fisher_prior`` (new splats start at 0).
+
+Camera poses come from the simulator; ``pose_noise_xyz`` / ``pose_noise_rot`` perturb them (i.i.d.
+per keyframe) for robustness studies. Everything random draws from ``cfg.seed``, so a run is
+deterministic for a fixed seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from drake_riskview.camera import PinholeCamera, backproject_depth
+from drake_riskview.config import MappingConfig, RenderConfig
+from drake_riskview.errors import InputError
+
+@dataclass
+class KeyframeStats:
+    """What one `SplatMapper.add_keyframe` call did."""
+
+    index: int  # keyframe number, 0-based
+    added: int  # splats added by seeding / densification
+    pruned: int  # splats removed after optimisation
+    num_splats: int  # map size afterwards
+    loss_initial: float  # window loss at the first step
+    loss_final: float  # window loss at the last step
+    window: list[int] = field(default_factory=list)  # keyframe indices optimised together
+    iterations: int = 0
+    time_s: float = 0.0  # wall time of the whole update, seconds
+    fisher_time_s: float = 0.0  # of which the Fisher-prior update, seconds
+    X_WC_used: np.ndarray | None = None  # [4, 4] the (possibly noisy) pose the map was fitted with
+
+
+@dataclass
+class _Keyframe:
+    rgb: torch.Tensor  # [H, W, 3] in [0, 1]
+    depth: torch.Tensor  # [H, W] metres, 0 where invalid
+    valid: torch.Tensor  # [H, W] bool, usable depth
+    X_WC: torch.Tensor  # [4, 4] pose used for mapping
+    p_WQ: np.ndarray  # [M, 3] subsampled world points, for the overlap test
+
+
+def _check_config(cfg: MappingConfig) -> None:
+    for name in ("seed_stride", "iterations_per_keyframe", "window", "views_per_step", "overlap_stride",
+                 "max_splats"):
+        if getattr(cfg, name) < (0 if name == "iterations_per_keyframe" else 1):
+            raise InputError(f"MappingConfig.{name} must be a positive integer, got {getattr(cfg, name)}")
+    if not 0.0 < cfg.init_opacity < 1.0:
+        raise InputError(f"MappingConfig.init_opacity must be in (0, 1), got {cfg.init_opacity}")
+    if cfg.init_scale_factor <= 0 or cfg.prune_scale <= 0:
+        raise InputError("MappingConfig.init_scale_factor and prune_scale must be positive")
+    if cfg.pose_noise_xyz < 0 or cfg.pose_noise_rot < 0:
+        raise InputError("MappingConfig.pose_noise_xyz / pose_noise_rot are standard deviations: use >= 0")
+
+
+def _axis_angle_to_R(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix [3, 3] of the rotation vector w [3] (radians), by Rodrigues' formula."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(th) * Kx + (1.0 - math.cos(th)) * Kx @ Kx
+
+
+def frustum_mask(means: torch.Tensor, camera: PinholeCamera, X_WC: torch.Tensor,
+                 margin: float) -> torch.Tensor:
+    """[N] bool: splat means in front of the near plane whose direction lies within `margin` × the
+    image's half-angles (as 3DGS culls). Splats outside the frustum and close to the image plane
+    get enormous EWA footprints (the x/z² terms of the projection Jacobian blow up), so they are
+    left out of mapping renders."""
+    with torch.no_grad():
+        X = X_WC.detach().to(means.dtype)
+        p_C = (means.detach() - X[:3, 3]) @ X[:3, :3]
+        z = p_C[:, 2]
+        tx = margin * (camera.width / 2.0 + 0.5) / camera.fx
+        ty = margin * (camera.height / 2.0 + 0.5) / camera.fy
+        zc = z.clamp_min(1e-9)
+        return (z > camera.near) & (p_C[:, 0].abs() <= tx * zc) & (p_C[:, 1].abs() <= ty * zc)
+
+
+def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: RenderConfig,
+                frustum_margin: float | None = None):
+    """(rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) of the map, differentiable w.r.t. the
+    map's tensors. With `frustum_margin`, only splats inside the widened frustum are rendered
+    (see `frustum_mask`); gradients of the others are zero.
+
+    Uses the fast `render.render_gaussians` (CPU)."""
+    from drake_riskview.render import render_gaussians
+
+    means, scales, quats = gmap.means, gmap.scales(), gmap.quats
+    op, col = gmap.opacities(), gmap.colors()
+    if frustum_margin is not None and len(gmap) > 0:
+        idx = torch.nonzero(frustum_mask(means, camera, X_WC, frustum_margin)).squeeze(1)
+        means, scales, op, col = means[idx], scales[idx], op[idx], col[idx]
+        quats = None if quats is None else quats[idx]
+    return render_gaussians(
+        means, scales, quats, op, col, camera, X_WC,
+        background=tuple(render_cfg.background), sigma_extent=render_cfg.sigma_extent,
+        eps2d=render_cfg.eps2d, min_alpha=render_cfg.min_alpha, max_alpha=render_cfg.max_alpha,
+    )
+
+
+def _empty_map(dtype=torch.float32):
+    from drake_riskview.splats import GaussianMap
+
+    return GaussianMap.empty(dtype=dtype)
+
+
+def _new_splats(p_W: torch.Tensor, sigma: torch.Tensor, rgb: torch.Tensor, opacity: float, like):
+    """A GaussianMap of new isotropic splats (zero Fisher prior): means p_W [M, 3] m, σ [M] m,
+    colours rgb [M, 3] in [0, 1], all with the same opacity; laid out like the map `like`
+    (isotropic or 3 scales; identity rotations when `like` has quaternions)."""
+    from drake_riskview.splats import GaussianMap, rgb_to_sh0
+
+    dtype = like.means.dtype
+    M = p_W.shape[0]
+    log_s = torch.log(sigma).to(dtype)[:, None]
+    if like.log_scales.shape[-1] == 3:
+        log_s = log_s.expand(M, 3).clone()
+    quats = None
+    if like.quats is not None:
+        quats = torch.zeros(M, 4, dtype=dtype)
+        quats[:, 0] = 1.0
+    logit = math.log(opacity / (1.0 - opacity))
+    return GaussianMap(
+        p_W.to(dtype).clone(), log_s, torch.full((M,), logit, dtype=dtype), rgb_to_sh0(rgb.to(dtype)),
+        None, quats,
+    )
+
+
+def _param_tensors(gmap) -> dict[str, torch.Tensor]:
+    """The map's raw tensors that mapping optimises (quats and higher SH bands stay fixed)."""
+    return {
+        "means": gmap.means, "log_scales": gmap.log_scales, "opacity_logits": gmap.opacity_logits,
+        "sh0": gmap.sh0,
+    }
+
+
+class SplatMapper:
+    """Builds and refines a `GaussianMap` from posed RGB-D keyframes (see the module docstring).
+
+    `camera` gives the intrinsics of every frame; `cfg` the mapping settings; `render_cfg` the
+    renderer's. `.map` is the current map; `.keyframes_X_WC` the poses used so far.
+    """
+
+    def __init__(self, camera: PinholeCamera, cfg: MappingConfig | None = None,
+                 render_cfg: RenderConfig | None = None, *, initial_map=None):
+        self.camera = camera
+        self.cfg = cfg if cfg is not None else MappingConfig()
+        self.render_cfg = render_cfg if render_cfg is not None else RenderConfig()
+        _check_config(self.cfg)
+        self.map = initial_map if initial_map is not None else _empty_map()
+        self._keyframes: list[_Keyframe] = []
+        self._rng = np.random.default_rng(self.cfg.seed)
+        self._fisher_warned = False
+
+    # -------------------------------------------------------------------------------------------
+    @property
+    def num_keyframes(self) -> int:
+        return len(self._keyframes)
+
+    @property
+    def keyframes_X_WC(self) -> list[np.ndarray]:
+        return [kf.X_WC.numpy().astype(np.float64) for kf in self._keyframes]
+
+    def add_keyframe(self, rgb, depth, X_WC) -> KeyframeStats:
+        """Fold one RGB-D frame into the map.
+
+        Args:
+          rgb: [H, W, 3] float in [0, 1] or uint8.
+          depth: [H, W] metres along the optical axis (Drake's ImageDepth32F: +inf beyond far, 0
+            nearer than near; NaN allowed). Invalid pixels are masked out.
+          X_WC: [4, 4] camera pose in the world (Drake camera frame: +z forward, +y down).
+        Returns: KeyframeStats. Raises InputError on wrong shapes, bad values or no valid depth.
+        """
+        t0 = time.perf_counter()
+        rgb_t, depth_t, valid, X = self._check_frame(rgb, depth, X_WC)
+        X_used = self._noisy_pose(X)
+        dtype = self.map.means.dtype
+        X_t = torch.as_tensor(X_used, dtype=dtype)
+
+        added = self._densify(rgb_t, depth_t, valid, X_t)
+
+        p_over, _ = backproject_depth(depth_t.numpy(), self.camera, X_used, stride=self.cfg.overlap_stride)
+        kf = _Keyframe(rgb_t, depth_t, valid, X_t, p_over)
+        window = self._select_window(kf)
+        self._keyframes.append(kf)
+        index = len(self._keyframes) - 1
+        window_idx = [index] + window
+
+        loss0, loss1, seen = self._optimise(window_idx)
+        # Splats from earlier keyframes were seen when they were added (else they were pruned
+        # then); only this keyframe's new splats can be never-seen.
+        seen[: len(self.map) - added] = True
+        pruned = self._prune(seen)
+
+        t_f = time.perf_counter()
+        self._update_prior(X_t)
+        fisher_s = time.perf_counter() - t_f
+
+        return KeyframeStats(
+            index=index, added=added, pruned=pruned, num_splats=len(self.map),
+            loss_initial=loss0, loss_final=loss1, window=window_idx,
+            iterations=self.cfg.iterations_per_keyframe, time_s=time.perf_counter() - t0,
+            fisher_time_s=fisher_s, X_WC_used=X_used,
+        )
+
+    def render(self, X_WC) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(rgb [H, W, 3], depth [H, W] m, alpha [H, W]) of the current map at X_WC [4, 4], no grad."""
+        X = torch.as_tensor(np.asarray(X_WC, dtype=np.float64), dtype=self.map.means.dtype)
+        with torch.no_grad():
+            return render_view(self.map, self.camera, X, self.render_cfg, self.cfg.frustum_margin)
+
+    # -------------------------------------------------------------------------------------------
+    def _check_frame(self, rgb, depth, X_WC):
+        H, W = self.camera.height, self.camera.width
+        if hasattr(rgb, "detach"):
+            rgb = rgb.detach().cpu().numpy()
+        if hasattr(depth, "detach"):
+            depth = depth.detach().cpu().numpy()
+        if hasattr(X_WC, "detach"):
+            X_WC = X_WC.detach().cpu().numpy()
+        rgb = np.asarray(rgb)
+        if rgb.ndim == 3 and rgb.shape[2] == 4:
+            raise InputError("rgb has 4 channels (RGBA); pass rgb[..., :3]")
+        if rgb.shape != (H, W, 3):
+            raise InputError(f"rgb must be [H, W, 3] = [{H}, {W}, 3] for this camera, got {rgb.shape}")
+        if rgb.dtype == np.uint8:
+            rgb = rgb.astype(np.float32) / 255.0
+        else:
+            rgb = rgb.astype(np.float32)
+            if not np.all(np.isfinite(rgb)):
+                raise InputError("rgb has NaN or inf values; pass colours in [0, 1] or uint8")
+            if rgb.min() < -1e-3 or rgb.max() > 1.0 + 1e-3:
+                raise InputError(
+                    f"float rgb must lie in [0, 1], got [{rgb.min():.3g}, {rgb.max():.3g}] "
+                    "(divide uint8-range floats by 255)"
+                )
+            rgb = np.clip(rgb, 0.0, 1.0)
+        depth = np.asarray(depth)
+        if depth.ndim == 3 and depth.shape[2] == 1:
+            depth = depth[..., 0]
+        if depth.shape != (H, W):
+            raise InputError(f"depth must be [H, W] = [{H}, {W}] metres, got {depth.shape}")
+        depth = depth.astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(depth) & (depth >= self.camera.near) & (depth <= self.camera.far)
+        if not valid.any():
+            raise InputError(
+                "depth has no valid pixel (all 0, inf, NaN or outside the camera's "
+                f"[{self.camera.near}, {self.camera.far}] m range): nothing to map; skip this frame"
+            )
+        depth = np.where(valid, depth, 0.0)
+        X = np.asarray(X_WC, dtype=np.float64)
+        if X.shape != (4, 4):
+            raise InputError(f"X_WC must be a [4, 4] homogeneous transform, got shape {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise InputError("X_WC has NaN or inf entries")
+        R = X[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0 or not np.allclose(
+            X[3], [0, 0, 0, 1]
+        ):
+            raise InputError("X_WC must be a rigid transform: orthonormal rotation, last row [0, 0, 0, 1]")
+        return (torch.from_numpy(rgb), torch.from_numpy(depth.astype(np.float32)),
+                torch.from_numpy(valid), X)
+
+    def _noisy_pose(self, X: np.ndarray) -> np.ndarray:
+        """X with simulated pose noise: position + N(0, σ_xyz² I), orientation ∘ exp(N(0, σ_rot² I))."""
+        if self.cfg.pose_noise_xyz == 0.0 and self.cfg.pose_noise_rot == 0.0:
+            return X.copy()
+        dp = self._rng.normal(0.0, self.cfg.pose_noise_xyz, 3) if self.cfg.pose_noise_xyz > 0 else np.zeros(3)
+        dw = self._rng.normal(0.0, self.cfg.pose_noise_rot, 3) if self.cfg.pose_noise_rot > 0 else np.zeros(3)
+        Y = X.copy()
+        Y[:3, :3] = X[:3, :3] @ _axis_angle_to_R(dw)
+        Y[:3, 3] = X[:3, 3] + dp
+        return Y
+
+    def _densify(self, rgb: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
+                 X_WC: torch.Tensor) -> int:
+        """Add splats where the frame shows geometry the map does not explain; returns how many."""
+        cfg, cam = self.cfg, self.camera
+        need = valid.clone()
+        if len(self.map) > 0:
+            with torch.no_grad():
+                _, d_hat, a_hat = render_view(self.map, cam, X_WC, self.render_cfg, self.cfg.frustum_margin)
+            d_norm = d_hat / a_hat.clamp_min(1e-6)
+            unexplained = (a_hat < cfg.densify_alpha) | (depth < d_norm - cfg.densify_depth_error)
+            need &= unexplained
+        s = cfg.seed_stride
+        # Offset the sampling lattice per keyframe so repeated views fill in between earlier seeds.
+        off_r, off_c = (int(v) for v in self._rng.integers(0, s, 2)) if self._keyframes else (0, 0)
+        lattice = torch.zeros_like(need)
+        lattice[off_r::s, off_c::s] = True
+        need &= lattice
+        rows, cols = torch.nonzero(need, as_tuple=True)
+        room = cfg.max_splats - len(self.map)
+        if room <= 0:
+            return 0
+        if rows.numel() > room:
+            keep = torch.as_tensor(np.sort(self._rng.choice(rows.numel(), room, replace=False)))
+            rows, cols = rows[keep], cols[keep]
+        if rows.numel() == 0:
+            return 0
+        z = depth[rows, cols].to(torch.float64)
+        R, p = X_WC[:3, :3].to(torch.float64), X_WC[:3, 3].to(torch.float64)
+        p_C = torch.stack([(cols - cam.cx) / cam.fx * z, (rows - cam.cy) / cam.fy * z, z], 1)
+        p_W = p_C @ R.T + p
+        f = 0.5 * (cam.fx + cam.fy)
+        sigma = cfg.init_scale_factor * s * z / f
+        new = _new_splats(p_W, sigma, rgb[rows, cols], cfg.init_opacity, self.map)
+        self.map = self._concat(self.map, new)
+        return int(rows.numel())
+
+    @staticmethod
+    def _concat(a, b):
+        return a.add(b)
+
+    def _select_window(self, kf: _Keyframe) -> list[int]:
+        """Up to window − 1 past keyframes that see the largest fraction of kf's points, best first
+        (ties: most recent first)."""
+        k = self.cfg.window - 1
+        if k <= 0 or not self._keyframes or kf.p_WQ.shape[0] == 0:
+            return []
+        cam = self.camera
+        scores = []
+        for j, past in enumerate(self._keyframes):
+            X = past.X_WC.numpy().astype(np.float64)
+            p_C = (kf.p_WQ - X[:3, 3]) @ X[:3, :3]
+            z = p_C[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = np.rint(cam.fx * p_C[:, 0] / z + cam.cx)
+                v = np.rint(cam.fy * p_C[:, 1] / z + cam.cy)
+            ok = (z > cam.near) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+            ui, vi = u[ok].astype(int), v[ok].astype(int)
+            d = past.depth.numpy()[vi, ui]
+            vis = past.valid.numpy()[vi, ui] & (np.abs(d - z[ok]) < self.cfg.overlap_depth_tolerance)
+            scores.append((vis.sum() / kf.p_WQ.shape[0], j))
+        scores = [(s, j) for s, j in scores if s >= self.cfg.min_overlap]
+        scores.sort(key=lambda t: (-t[0], -t[1]))
+        return [j for _, j in scores[:k]]
+
+    def _window_loss(self, kf: _Keyframe) -> torch.Tensor:
+        rgb, depth, _ = render_view(self.map, self.camera, kf.X_WC, self.render_cfg, self.cfg.frustum_margin)
+        n = kf.valid.sum().clamp_min(1)
+        m = kf.valid
+        l_c = (rgb - kf.rgb).abs().sum(-1)[m].sum() / (3 * n)
+        l_d = (depth - kf.depth).abs()[m].sum() / n
+        return l_c + self.cfg.depth_weight * l_d
+
+    def _optimise(self, window_idx: list[int]) -> tuple[float, float, torch.Tensor]:
+        """Adam on the window's loss; returns (first loss, last loss, seen [N] bool)."""
+        cfg = self.cfg
+        N = len(self.map)
+        seen = torch.zeros(N, dtype=torch.bool)
+        if N == 0 or cfg.iterations_per_keyframe == 0:
+            return float("nan"), float("nan"), torch.ones(N, dtype=torch.bool)
+        params = _param_tensors(self.map)
+        for t in params.values():
+            t.requires_grad_(True)
+        opt = torch.optim.Adam([
+            {"params": [params["means"]], "lr": cfg.lr_means},
+            {"params": [params["log_scales"]], "lr": cfg.lr_scales},
+            {"params": [params["opacity_logits"]], "lr": cfg.lr_opacities},
+            {"params": [params["sh0"]], "lr": cfg.lr_colors},
+        ], eps=1e-15)
+        current, past = window_idx[0], window_idx[1:]
+        losses = []
+        past_i = 0
+        try:
+            for it in range(cfg.iterations_per_keyframe):
+                views = []
+                # The current keyframe on every other step (every step without past frames).
+                if it % 2 == 0 or not past:
+                    views.append(current)
+                while len(views) < min(cfg.views_per_step, len(window_idx)):
+                    if not past:
+                        break
+                    views.append(past[past_i % len(past)])
+                    past_i += 1
+                    if len(views) < cfg.views_per_step and current not in views:
+                        views.append(current)
+                opt.zero_grad(set_to_none=True)
+                loss = sum(self._window_loss(self._keyframes[v]) for v in views) / len(views)
+                loss.backward()
+                g = params["opacity_logits"].grad
+                if g is not None:
+                    seen |= g != 0
+                opt.step()
+                losses.append(float(loss.detach()))
+        finally:
+            for t in params.values():
+                t.requires_grad_(False)
+                t.grad = None
+        return losses[0], losses[-1], seen
+
+    def _prune(self, seen: torch.Tensor) -> int:
+        """Remove transparent, huge and never-seen splats; returns how many."""
+        with torch.no_grad():
+            op = self.map.opacities().reshape(-1)
+            sc = self.map.scales().amax(dim=-1)
+            bad = (op < self.cfg.prune_opacity) | (sc > self.cfg.prune_scale) | ~seen
+            bad |= ~torch.isfinite(self.map.means).all(-1)
+        n = int(bad.sum())
+        if n:
+            self.map = self._remove(self.map, bad)
+        return n
+
+    @staticmethod
+    def _remove(gmap, mask):
+        return gmap.remove(mask)
+
+    def _update_prior(self, X_WC: torch.Tensor) -> None:
+        """map.fisher_prior += this view's full Fisher diagonal (DESIGN.md §2, issue 5)."""
+        if not self.cfg.update_fisher_prior or len(self.map) == 0:
+            return
+        try:
+            from drake_riskview.fisher import fisher_diagonal
+        except ImportError:
+            return  # fisher.py not available: the prior stays as it is
+        H = fisher_diagonal(self.map, self.camera, X_WC, param_set="full", cfg=self.render_cfg,
+                            depth_weight=self.cfg.depth_weight)
+        prior = self.map.fisher_prior
+        for k, v in H.items():
+            v = v.detach().to(self.map.means.dtype)
+            if k in prior and prior[k] is not None and prior[k].shape == v.shape:
+                prior[k] = prior[k] + v
+            else:
+                prior[k] = v.clone()
