@@ -213,6 +213,72 @@ def splat_features(proj: Projected, opacities: torch.Tensor, colors: torch.Tenso
     return torch.cat([proj.mean2d, proj.conic, opacities[:, None], colors, proj.depth[:, None]], 1)
 
 
+def _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha):
+    """Per-pair (alpha [M], raw o·g [M], g [M], d [M, 2], live [M] bool): α = min(max_alpha, o g),
+    g = exp(−½ dᵀΣ⁻¹d), zero where the contract's rules reject the pair; `live` marks pairs whose
+    α has a gradient (valid and not clamped)."""
+    d = uv - feats[:, FEAT_MEAN2D]
+    maha = _maha(d, feats[:, FEAT_CONIC])
+    g = torch.exp(-0.5 * maha)
+    raw = feats[:, 5] * g
+    valid = (maha <= sigma_extent**2) & (torch.clamp(raw, max=max_alpha) >= min_alpha)
+    alpha = torch.where(valid, torch.clamp(raw, max=max_alpha), torch.zeros_like(raw))
+    live = valid & (raw <= max_alpha)
+    return alpha, g, d, live
+
+
+def _transmittance(alpha, seg_first):
+    """T [M] before each pair within its pixel: exp of a segmented exclusive cumsum of log(1−α),
+    accumulated in float64 (pairs of all pixels share one cumsum)."""
+    log1m = torch.log1p(-alpha).to(torch.float64)
+    excl = torch.cumsum(log1m, 0) - log1m
+    return torch.exp(excl - excl[seg_first]).to(alpha.dtype)
+
+
+class _RasterizePairs(torch.autograd.Function):
+    """feats [M, FEAT_DIM] of pixel-sorted pairs -> out [P, 5] (Σ w c, Σ w z, Σ w), with a
+    closed-form backward. The backward is written in differentiable torch ops on the saved
+    inputs, so it can itself be differentiated (create_graph=True, used by fisher.py)."""
+
+    @staticmethod
+    def forward(ctx, feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha):
+        alpha, _, _, _ = _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha)
+        w = alpha * _transmittance(alpha, seg_first)
+        vals = torch.cat([feats[:, FEAT_COLOR], feats[:, FEAT_DEPTH], torch.ones_like(w)[:, None]], 1)
+        out = torch.zeros(P, 5, dtype=feats.dtype, device=feats.device)
+        out.index_add_(0, pix, w[:, None] * vals)
+        ctx.save_for_backward(feats, uv, pix, seg_first, seg_last)
+        ctx.rules = (sigma_extent, min_alpha, max_alpha)
+        return out
+
+    @staticmethod
+    def backward(ctx, g_out):  # g_out [P, 5]
+        feats, uv, pix, seg_first, seg_last = ctx.saved_tensors
+        alpha, g, d, live = _pair_alpha(feats, uv, *ctx.rules)
+        T = _transmittance(alpha, seg_first)
+        w = alpha * T
+        G = g_out.index_select(0, pix)  # [M, 5]
+        vals = torch.cat([feats[:, FEAT_COLOR], feats[:, FEAT_DEPTH]], 1)
+        f = (vals * G[:, :4]).sum(1) + G[:, 4]  # ∂L/∂w per pair
+        # Σ over later pairs of the same pixel of w f (float64 cumsum, differenced per segment).
+        cwf = torch.cumsum((w * f).to(torch.float64), 0)
+        after = (cwf[seg_last] - cwf).to(feats.dtype)
+        g_alpha = T * f - after / (1.0 - alpha)
+        g_a = torch.where(live, g_alpha * alpha, torch.zeros_like(alpha))  # ∂L/∂(log α) on live pairs
+        # α = o g, g = exp(−½ maha), maha = A dx² + 2B dx dy + C dy², d = uv − mean2d.
+        conic = feats[:, FEAT_CONIC]
+        dx, dy = d[:, 0], d[:, 1]
+        g_maha = -0.5 * g_a
+        gA, gB, gC = g_maha * dx * dx, g_maha * 2.0 * dx * dy, g_maha * dy * dy
+        g_mx = -g_maha * 2.0 * (conic[:, 0] * dx + conic[:, 1] * dy)
+        g_my = -g_maha * 2.0 * (conic[:, 1] * dx + conic[:, 2] * dy)
+        g_o = torch.where(live, g_alpha * g, torch.zeros_like(g))
+        g_vals = w[:, None] * G[:, :4]
+        g_feats = torch.stack([g_mx, g_my, gA, gB, gC, g_o], 1)
+        g_feats = torch.cat([g_feats, g_vals], 1)
+        return g_feats, None, None, None, None, None, None, None, None
+
+
 def composite_pairs(
     pix: torch.Tensor,  # [M] long, sorted, flat pixel index
     feats: torch.Tensor,  # [M, FEAT_DIM] per-pair splat features
@@ -228,20 +294,12 @@ def composite_pairs(
     Pairs failing the contract's rules get α = 0 (they then change nothing)."""
     H, W = camera.height, camera.width
     P = H * W
-    dtype, dev = feats.dtype, feats.device
-    uv = _pixel_grid(H, W, dtype, dev)[pix]
-    maha = _maha(uv - feats[:, FEAT_MEAN2D], feats[:, FEAT_CONIC])
-    alpha = torch.clamp(feats[:, 5] * torch.exp(-0.5 * maha), max=max_alpha)
-    valid = (maha.detach() <= sigma_extent**2) & (alpha.detach() >= min_alpha)
-    alpha = torch.where(valid, alpha, torch.zeros_like(alpha))
-    log1m = torch.log1p(-alpha).to(torch.float64)
-    excl = torch.cumsum(log1m, 0) - log1m  # Σ over all earlier pairs (any pixel)
+    uv = _pixel_grid(H, W, feats.dtype, feats.device).index_select(0, pix)
     counts = torch.bincount(pix, minlength=P)
-    first = (torch.cumsum(counts, 0) - counts).clamp(max=max(pix.shape[0] - 1, 0))
-    base = excl[first][pix] if pix.shape[0] else excl  # Σ over pairs of earlier pixels
-    w = alpha * torch.exp(excl - base).to(dtype)
-    vals = torch.cat([feats[:, FEAT_COLOR], feats[:, FEAT_DEPTH], torch.ones_like(alpha)[:, None]], 1)
-    out = torch.zeros(P, 5, dtype=dtype, device=dev).index_add(0, pix, w[:, None] * vals)
+    ends = torch.cumsum(counts, 0)
+    seg_first = (ends - counts).index_select(0, pix)
+    seg_last = (ends - 1).index_select(0, pix)
+    out = _RasterizePairs.apply(feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha)
     acc = out[:, 4]
     rgb = out[:, :3] + (1.0 - acc)[:, None] * background
     return rgb, out[:, 3], acc
@@ -264,7 +322,7 @@ def rasterize_projected(
         proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(), opacities.detach(),
         camera.height, camera.width, sigma_extent, min_alpha, max_alpha,
     )
-    feats = splat_features(proj, opacities, colors)[sid]  # [M, FEAT_DIM]
+    feats = splat_features(proj, opacities, colors).index_select(0, sid)  # [M, FEAT_DIM]
     if capture is not None:
         if capture.detach:
             feats = feats.detach().requires_grad_(True)
