@@ -1,0 +1,9 @@
+# A 4 x 3 m room with three boxes: fast scenario for tests and CI.
+# The reference path cuts close to the crate at (2.0, 1.75) (0.5 x 0.5 m).
+name: tiny_room
+scene:
+  kind: sdf
+  file: package://drake_riskview/scenes/tiny_room/tiny_room.sdf
+reference_waypoints: [[0.6, 1.0], [2.0, 1.25], [3.4, 1.6]]
+start_yaw: 0.0
+camera: {width: 160, height: 120}
