@@ -1,0 +1,116 @@
+"""Average Value-at-Risk (AV@R, lower-tail CVaR) of the distance from a point to a Gaussian splat.
+
+For an isotropic splat the distance is modelled as d ~ N(‖μ − q‖, σ²) and
+AV@R_ε(d) = ‖μ − q‖ − σ k(ε), with k(ε) = exp(−ι²) / (ε √(2π)), ι = erfinv(2ε − 1)
+(= φ(Φ⁻¹(ε)) / ε, the textbook Gaussian lower-tail CVaR factor). Low values are risky.
+
+Anisotropic extension: σ² := nᵀ Σ n with n the unit vector from q to μ and Σ = R diag(s²) Rᵀ.
+Where q coincides with μ (n undefined) the largest axis std is used, the conservative choice.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import erfinv
+
+from drake_riskview.errors import InputError
+
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+def check_epsilon(eps: float) -> float:
+    """ε as a float, or InputError unless it lies strictly inside (0, 1)."""
+    eps = float(eps)
+    if not (0.0 < eps < 1.0):
+        raise InputError(f"AV@R tail probability epsilon must be in (0, 1), got {eps}; "
+                         f"typical values are 0.01-0.2 (RiskConfig.epsilon)")
+    return eps
+
+
+def k_factor(eps: float) -> float:
+    """k(ε) = exp(−ι²) / (ε √(2π)), ι = erfinv(2ε − 1): 2.665, 2.063, 1.755, 1.400 at
+    ε = 0.01, 0.05, 0.1, 0.2."""
+    eps = check_epsilon(eps)
+    iota = float(erfinv(2.0 * eps - 1.0))
+    return math.exp(-iota * iota) / (eps * _SQRT_2PI)
+
+
+def quat_to_rotmat_np(quats: np.ndarray) -> np.ndarray:
+    """Quaternions (w, x, y, z) [N, 4] (normalised here) to rotation matrices [N, 3, 3].
+
+    The numpy twin of ``render_dense.quat_to_rotmat`` (same convention)."""
+    q = np.asarray(quats, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise InputError(f"quats must be [N, 4] (w, x, y, z), got shape {q.shape}")
+    n = np.linalg.norm(q, axis=1, keepdims=True)
+    if np.any(~np.isfinite(n)) or np.any(n == 0):
+        raise InputError("quats must be finite and non-zero (w, x, y, z) quaternions")
+    w, x, y, z = (q / n).T
+    R = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )
+    return R.reshape(-1, 3, 3)
+
+
+def covariance_np(scales: np.ndarray, quats: np.ndarray | None) -> np.ndarray:
+    """Σ = R diag(s²) Rᵀ, [N, 3, 3] m². scales: [N, 1] or [N, 3] metres; quats: [N, 4] or None
+    (axis-aligned)."""
+    s = np.asarray(scales, dtype=float)
+    s2 = np.repeat(s**2, 3, axis=1) if s.shape[1] == 1 else s**2
+    if quats is None:
+        return s2[:, :, None] * np.eye(3)[None]
+    R = quat_to_rotmat_np(quats)
+    return np.einsum("nij,nj,nkj->nik", R, s2, R)
+
+
+def avar_isotropic(dist: np.ndarray, sigma: np.ndarray, eps: float) -> np.ndarray:
+    """AV@R_ε of d ~ N(dist, sigma²): dist − sigma k(ε). dist, sigma: broadcastable, metres."""
+    return np.asarray(dist, dtype=float) - np.asarray(sigma, dtype=float) * k_factor(eps)
+
+
+def directional_sigma(p_WQ: np.ndarray, means: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """sqrt(nᵀ Σ n) for n = (μ − q)/‖μ − q‖, per (point, splat) pair.
+
+    p_WQ: [..., 3] metres; means: [..., 3]; cov: [..., 3, 3] (all broadcastable). Where q = μ the
+    largest standard deviation (sqrt of the largest eigenvalue) is returned."""
+    v = np.asarray(means, dtype=float) - np.asarray(p_WQ, dtype=float)
+    d2 = np.einsum("...i,...i->...", v, v)
+    quad = np.einsum("...i,...ij,...j->...", v, cov, v)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s2 = quad / d2
+    at = d2 == 0
+    if np.any(at):
+        lam_max = np.linalg.eigvalsh(np.broadcast_to(cov, at.shape + (3, 3))[at])[:, -1]
+        s2 = np.array(s2, copy=True)
+        s2[at] = lam_max
+    return np.sqrt(np.maximum(s2, 0.0))
+
+
+def avar_point_splats(
+    p_WQ: np.ndarray,  # [M, 3] metres, world frame
+    means: np.ndarray,  # [N, 3] metres
+    scales: np.ndarray,  # [N, 1] or [N, 3] metres (per-axis std)
+    eps: float,
+    *,
+    quats: np.ndarray | None = None,  # [N, 4] (w, x, y, z) or None
+    anisotropic: bool = False,
+) -> np.ndarray:
+    """AV@R_ε of the distance from every point to every splat, [M, N] metres (dense; small inputs).
+
+    Isotropic mode uses σ = the largest per-axis scale (the scale itself for [N, 1]), so for
+    [N, 3] scales it is a lower bound of the anisotropic value (nᵀΣn ≤ max s²)."""
+    p = np.asarray(p_WQ, dtype=float)[:, None, :]
+    mu = np.asarray(means, dtype=float)[None, :, :]
+    s = np.asarray(scales, dtype=float)
+    dist = np.linalg.norm(mu - p, axis=-1)
+    if not anisotropic:
+        return avar_isotropic(dist, s.max(axis=1)[None, :], eps)
+    cov = covariance_np(s, quats)[None]
+    return dist - k_factor(eps) * directional_sigma(p, mu, cov)
