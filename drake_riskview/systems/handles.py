@@ -1,0 +1,192 @@
+"""Values that travel on the abstract ports and live in the abstract states of the loop's systems.
+
+Drake deep-copies abstract state twice per unrestricted update and stores output values by
+reference. The map (thousands of splats, a Fisher prior, an observed-space grid) is far too big
+to copy ten times a second, so it lives in a `MapHandle` whose ``__deepcopy__`` returns itself.
+
+ALIASING: every copy of a context (``context.Clone()``, a second Simulator on the same context
+model, Drake's scratch states) shares the same `MapHandle` object. The loop's systems never
+rely on copies being independent: the mapper creates a fresh handle in its first update (so
+two contexts allocated from one system start with distinct maps), and readers compare the
+handle's monotonic ``version`` / ``capture_count`` counters instead of object identity. Do not
+mutate a handle outside the mapper's update event.
+
+The other values (risk snapshot, plans, NBV yaws, controller progress) are small and immutable
+once built: a new object replaces the old one, so copies are cheap and safe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class StageTimer:
+    """Wall-clock seconds and call counts per stage (mapping, risk, planning, nbv...)."""
+
+    seconds: dict = field(default_factory=dict)
+    calls: dict = field(default_factory=dict)
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + float(seconds)
+        self.calls[stage] = self.calls.get(stage, 0) + 1
+
+    def as_dict(self) -> dict:
+        return {
+            k: {"total_s": round(v, 4), "calls": self.calls[k],
+                "mean_s": round(v / max(1, self.calls[k]), 4)}
+            for k, v in sorted(self.seconds.items())
+        }
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+class MapHandle:
+    """The live map: the mapping core (splats + Fisher prior), the observed-space grid and
+    counters. Shared by reference (see the module docstring).
+
+    Attributes:
+      core: the mapping object (``.add_keyframe(rgb, depth, X_WC)``, ``.map``), or None for the
+        placeholder that a freshly allocated context holds until the mapper's first update.
+      observed: the observed-space object (``.integrate(depth, camera, X_WC)``) or None.
+      version: increments whenever the map changes (each keyframe).
+      capture_count: number of capture requests the map has incorporated.
+      keyframes: list of per-keyframe records (X_WC [4, 4], stats) for reports.
+    """
+
+    def __init__(self, core: Any = None, observed: Any = None):
+        self.core = core
+        self.observed = observed
+        self.version = 0
+        self.capture_count = 0
+        self.keyframes: list[dict] = []
+        self.timer = StageTimer()
+
+    @property
+    def is_placeholder(self) -> bool:
+        return self.core is None
+
+    @property
+    def gmap(self):
+        """The `GaussianMap` (or None for the placeholder)."""
+        return None if self.core is None else self.core.map
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __repr__(self):
+        return f"MapHandle(version={self.version}, captures={self.capture_count})"
+
+
+@dataclass(frozen=True)
+class RiskSnapshot:
+    """The risk field and safe grid computed from one map version.
+
+    grid: the 2-D planning `GridSpec` (ground mode).
+    alpha: [grid.shape] metres, AV@R risk field (low = risky; +inf far from every splat).
+    safe: [grid.shape] bool, alpha >= gamma and (if unknown is unsafe) observed free.
+    observed_free: [grid.shape] bool, cells that depth rays have observed as free (or None).
+    map_version / capture_count: the map state this was computed from.
+    field: the risk engineer's field object (for point queries), or None.
+    """
+
+    grid: Any
+    alpha: np.ndarray
+    safe: np.ndarray
+    observed_free: np.ndarray | None
+    map_version: int
+    capture_count: int
+    field: Any = None
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    def __deepcopy__(self, memo):
+        return self  # immutable
+
+
+@dataclass(frozen=True)
+class PlanSnapshot:
+    """One command from the planner to the controller.
+
+    kind: "path" (follow `path` then stop) or "look" (turn in place through `yaws`, capturing
+      at each one; used to seed the map and to explore when no proxy subgoal exists).
+    path: [K, 2] metres, local waypoints r^1..r^K in W (the first is near the current pose).
+    yaws: [L] radians for "look" plans.
+    subgoal: [2] metres, the goal of this plan (a proxy when `is_proxy`).
+    segment: index j of the reference waypoint this plan heads to.
+    mask_centers / mask_radii: the forward mask Π_Z balls ([K, 2|3] metres, [K] metres).
+    """
+
+    plan_id: int
+    kind: str
+    path: np.ndarray
+    yaws: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    subgoal: np.ndarray | None = None
+    is_proxy: bool = False
+    segment: int = 0
+    reason: str = ""
+    mask: Any = None
+    mask_centers: np.ndarray | None = None
+    mask_radii: np.ndarray | None = None
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclass(frozen=True)
+class NbvYaws:
+    """Yaws chosen so far for the local waypoints of plan `plan_id`: [K] radians, NaN where not
+    yet chosen; `eig` / `nominal_eig` [K] the objective at the chosen and the nominal yaw."""
+
+    plan_id: int
+    yaws: np.ndarray
+    eig: np.ndarray
+    nominal_eig: np.ndarray
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the controller reports: the plan it executes, where it is in it, and its requests.
+
+    mode: "idle" | "drive" | "wait_nbv" | "turn" | "wait_capture".
+    done_plan_id: the last plan fully executed (0 = none).
+    nbv_request: (plan_id, waypoint index k, captures_requested) or None.
+    captures_requested: total capture requests so far (the mapper answers each one).
+    """
+
+    plan_id: int = 0
+    done_plan_id: int = 0
+    waypoint: int = 0
+    mode: str = "idle"
+    nbv_request: tuple | None = None
+    captures_requested: int = 0
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclass(frozen=True)
+class PlannerStatus:
+    """The supervisor's state as seen from outside: `state` is "running", "goal_reached",
+    "unreachable" or "failed"; `segment` is the index of the reference waypoint being pursued."""
+
+    state: str = "running"
+    segment: int = 1
+    reason: str = ""
+    plans: int = 0
+    proxies: int = 0
+    explorations: int = 0
+
+    @property
+    def terminal(self) -> bool:
+        return self.state != "running"
+
+    def __deepcopy__(self, memo):
+        return self

@@ -1,0 +1,108 @@
+"""SplatMapper: the online Gaussian-splat map as a Drake LeafSystem (a thin shell over mapping.py)."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+from drake_riskview.errors import InputError
+from drake_riskview.systems.handles import MapHandle
+
+
+def rgb_from_image(image) -> np.ndarray:
+    """Drake ImageRgba8U -> [H, W, 3] float32 in [0, 1]."""
+    data = np.asarray(image.data)
+    return data[..., :3].astype(np.float32) / 255.0
+
+
+def depth_from_image(image) -> np.ndarray:
+    """Drake ImageDepth32F -> [H, W] float32 metres (+inf beyond far, 0 nearer than near)."""
+    return np.asarray(image.data)[..., 0].astype(np.float32).copy()
+
+
+class SplatMapper(LeafSystem):
+    """Keeps the Gaussian-splat map and its Fisher prior in abstract state; adds a keyframe each
+    time the ``capture_request`` counter goes up.
+
+    .. pydrake_system::
+
+        name: SplatMapper
+        input_ports:
+        - rgb
+        - depth
+        - X_WC
+        - capture_request
+        output_ports:
+        - map
+
+    ``rgb`` is an ImageRgba8U, ``depth`` an ImageDepth32F (metres), ``X_WC`` a RigidTransform
+    (camera pose in world, Drake camera frame), ``capture_request`` a 1-vector counter. The
+    ``map`` output is a `MapHandle` shared by reference (see handles.py for the aliasing).
+
+    Args:
+      make_core: callable () -> (mapping core, observed-space object or None). The mapping core
+        has ``add_keyframe(rgb [H,W,3] in [0,1], depth [H,W] m, X_WC [4,4]) -> stats`` and
+        ``.map``; the observed object has ``integrate(depth, camera, X_WC)``.
+      camera: the `PinholeCamera` of the images (for the observed-space update).
+      period: seconds between polls of ``capture_request`` (the loop's control period).
+    """
+
+    def __init__(self, *, make_core: Callable, camera, period: float):
+        super().__init__()
+        if not period > 0:
+            raise InputError(f"SplatMapper period must be positive seconds, got {period}")
+        self._make_core = make_core
+        self._camera = camera
+        self._rgb = self.DeclareAbstractInputPort("rgb", AbstractValue.Make(ImageRgba8U()))
+        self._depth = self.DeclareAbstractInputPort("depth", AbstractValue.Make(ImageDepth32F()))
+        self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
+        self._capture = self.DeclareVectorInputPort("capture_request", BasicVector(1))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(MapHandle()))
+        self._map = self.DeclareAbstractOutputPort(
+            "map", lambda: AbstractValue.Make(MapHandle()), self._calc_map,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+
+    def get_map_output_port(self):
+        return self._map
+
+    def _calc_map(self, context, output):
+        output.set_value(context.get_abstract_state(self._state).get_value())
+
+    def handle(self, context) -> MapHandle:
+        """The map handle in `context` (shared; do not mutate)."""
+        return context.get_abstract_state(self._state).get_value()
+
+    def _update(self, context, state):
+        handle = context.get_abstract_state(self._state).get_value()
+        fresh = handle.is_placeholder
+        if fresh:
+            # A fresh handle per context (the model value is shared by every context).
+            core, observed = self._make_core()
+            handle = MapHandle(core, observed)
+            state.get_mutable_abstract_state(self._state).set_value(handle)
+        requested = int(round(self._capture.Eval(context)[0]))
+        if requested <= handle.capture_count:
+            return EventStatus.Succeeded() if fresh else EventStatus.DidNothing()
+        rgb = rgb_from_image(self._rgb.Eval(context))
+        depth = depth_from_image(self._depth.Eval(context))
+        X_WC = self._X_WC.Eval(context).GetAsMatrix4()
+        t0 = time.perf_counter()
+        stats = handle.core.add_keyframe(rgb, depth, X_WC)
+        handle.timer.add("mapping", time.perf_counter() - t0)
+        if handle.observed is not None:
+            t0 = time.perf_counter()
+            handle.observed.integrate(depth, self._camera, X_WC)
+            handle.timer.add("observed_space", time.perf_counter() - t0)
+        handle.keyframes.append({"time": context.get_time(), "X_WC": X_WC, "stats": stats})
+        handle.capture_count = requested
+        handle.version += 1
+        return EventStatus.Succeeded()

@@ -1,0 +1,101 @@
+"""NbvSelector: the Fisher-information next-best-view yaw of each local waypoint, as a LeafSystem."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from drake_riskview.errors import InputError
+from drake_riskview.systems.controller import _heading
+from drake_riskview.systems.handles import MapHandle, NbvYaws, Progress, StageTimer
+from drake_riskview.systems.risk import _Empty, snapshot_or_none
+
+# nbv_fn(map handle, plan: PlanSnapshot, k, risk: RiskSnapshot | None, nominal_yaw)
+#   -> (yaw radians, eig, nominal_eig)
+NbvFn = Callable[..., tuple]
+
+
+class NbvSelector(LeafSystem):
+    """Chooses the view yaw at local waypoint r^k when the controller asks for it, on the map
+    that already includes every capture made before (Algorithm 1: NBV, drive, capture, update).
+
+    .. pydrake_system::
+
+        name: NbvSelector
+        input_ports:
+        - map
+        - plan
+        - risk
+        - progress
+        output_ports:
+        - nbv_yaws
+
+    ``plan`` carries the local path and its forward mask; ``progress.nbv_request`` is
+    (plan_id, k, captures_requested). ``nbv_yaws`` is an `NbvYaws` with one yaw per local
+    waypoint (NaN where not chosen yet). With `nbv_fn` None the nominal yaw (the direction of
+    travel) is used: the "no active perception" baseline.
+    """
+
+    def __init__(self, *, nbv_fn: NbvFn | None, period: float, timer: StageTimer | None = None):
+        super().__init__()
+        if not period > 0:
+            raise InputError(f"NbvSelector period must be positive seconds, got {period}")
+        self._nbv_fn, self._timer = nbv_fn, timer
+        self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(MapHandle()))
+        self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(_Empty()))
+        self._risk = self.DeclareAbstractInputPort("risk", AbstractValue.Make(_Empty()))
+        self._progress = self.DeclareAbstractInputPort("progress", AbstractValue.Make(Progress()))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_Empty()))
+        self._out = self.DeclareAbstractOutputPort(
+            "nbv_yaws", lambda: AbstractValue.Make(_Empty()), self._calc,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+
+    def _calc(self, context, output):
+        output.set_value(context.get_abstract_state(self._state).get_value())
+
+    def _update(self, context, state):
+        progress = self._progress.Eval(context)
+        req = progress.nbv_request
+        if req is None:
+            return EventStatus.DidNothing()
+        plan_id, k, captures = req
+        plan = self._plan.Eval(context)
+        if isinstance(plan, _Empty) or plan.plan_id != plan_id or plan.kind != "path":
+            return EventStatus.DidNothing()
+        handle = self._map.Eval(context)
+        if handle.capture_count < captures:
+            return EventStatus.DidNothing()  # wait for the map to include the last capture
+        cur = context.get_abstract_state(self._state).get_value()
+        K = len(plan.path)
+        if isinstance(cur, _Empty) or cur.plan_id != plan_id:
+            nan = np.full(K, np.nan)
+            cur = NbvYaws(plan_id, nan, nan.copy(), nan.copy())
+        if np.isfinite(cur.yaws[k]):
+            return EventStatus.DidNothing()
+        nominal = _heading(plan.path, k, _incoming_yaw(plan.path, k))
+        t0 = time.perf_counter()
+        if self._nbv_fn is None:
+            yaw, eig, nominal_eig = nominal, np.nan, np.nan
+        else:
+            yaw, eig, nominal_eig = self._nbv_fn(
+                handle, plan, k, snapshot_or_none(self._risk.Eval(context)), nominal)
+        if self._timer is not None:
+            self._timer.add("nbv", time.perf_counter() - t0)
+        yaws, eigs, noms = cur.yaws.copy(), cur.eig.copy(), cur.nominal_eig.copy()
+        yaws[k], eigs[k], noms[k] = float(yaw), float(eig), float(nominal_eig)
+        state.get_mutable_abstract_state(self._state).set_value(NbvYaws(plan_id, yaws, eigs, noms))
+        return EventStatus.Succeeded()
+
+
+def _incoming_yaw(path: np.ndarray, k: int) -> float:
+    if k > 0:
+        d = path[k] - path[k - 1]
+        return math.atan2(d[1], d[0])
+    return 0.0
