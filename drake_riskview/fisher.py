@@ -1,0 +1,180 @@
+"""Exact Fisher-information diagonal of a rendered view: diag(JᵀJ) per splat parameter.
+
+H[θ] = Σ_pixels [ Σ_{c ∈ R,G,B} (∂C_pc/∂θ)² + depth_weight · (∂D_p/∂θ)² ]   (DESIGN.md §2)
+
+— the sum over pixels of *squared per-pixel* gradients, not the square of the summed gradient
+(`naive_squared_sum`, which plain ``backward()`` gives and which is badly wrong for means).
+
+How (DESIGN.md §4): a pixel depends on splat i only through its one (pixel, splat) pair. The
+renderer's `PairCapture` hook gives each pair its own copy of the splat's projected features
+q = (mean2d, conic, opacity, colour, depth); one backward pass per output channel yields
+∂C_p/∂q_pair for every pair at once. Colour and opacity are features themselves; for means and
+log-scales the pair gradient is chained through the per-splat projection Jacobian ∂q_i/∂θ_i
+(6 cheap backward passes through the projection), then squared and summed per splat.
+
+Parameter blocks (keys as `GaussianMap.fisher_prior`): ``means`` [N, 3] (metres),
+``opacities`` [N, 1] (w.r.t. the activated opacity in (0, 1)), ``colors`` [N, 3] (activated
+RGB), ``log_scales`` [N, 1 | 3]. Sets: "fast" = means + opacities; "full" = all four.
+Splats not in view get zeros.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from drake_riskview.camera import PinholeCamera
+from drake_riskview.config import RenderConfig
+from drake_riskview.errors import InputError
+from drake_riskview.render import (
+    FEAT_COLOR, FEAT_CONIC, FEAT_DEPTH, FEAT_MEAN2D, FEAT_OPACITY, PairCapture, project_gaussians,
+    rasterize_projected, render_gaussians,
+)
+from drake_riskview.splats import GaussianMap
+
+PARAM_SETS = {"fast": ("means", "opacities"), "full": ("means", "opacities", "colors", "log_scales")}
+# Geometric feature columns (mean2d, conic, depth) that means / log-scales act through.
+_GEO_COLS = [FEAT_MEAN2D.start, FEAT_MEAN2D.start + 1, *range(FEAT_CONIC.start, FEAT_CONIC.stop), FEAT_DEPTH.start]
+_CHUNK = 1 << 18  # pairs per chunk of the per-pair chain rule (bounds temporary memory)
+
+
+def _keys(param_set: str) -> tuple[str, ...]:
+    if param_set not in PARAM_SETS:
+        raise InputError(f"param_set is {param_set!r}; use 'fast' (means + opacity) or 'full'")
+    return PARAM_SETS[param_set]
+
+
+def _channel_weights(depth_weight: float) -> list[float]:
+    if not depth_weight >= 0.0:
+        raise InputError(f"depth_weight must be >= 0, got {depth_weight}")
+    return [1.0, 1.0, 1.0, float(depth_weight)]
+
+
+def _grad_outputs(rgb: torch.Tensor, depth: torch.Tensor, ch: int):
+    """Seeds selecting channel ch (0..2 colour, 3 depth) of the flat outputs."""
+    g_rgb = torch.zeros_like(rgb)
+    g_depth = torch.zeros_like(depth)
+    if ch < 3:
+        g_rgb[:, ch] = 1.0
+    else:
+        g_depth.fill_(1.0)
+    return g_rgb, g_depth
+
+
+def fisher_diagonal(
+    gmap: GaussianMap,
+    camera: PinholeCamera,
+    X_WC,  # [4, 4] camera pose in world (tensor; may require grad with create_graph=True)
+    *,
+    param_set: str = "fast",
+    cfg: RenderConfig | None = None,
+    depth_weight: float = 1.0,
+    create_graph: bool = False,
+) -> dict[str, torch.Tensor]:
+    """diag(JᵀJ) of the view from X_WC per splat and parameter block (see module docstring).
+
+    Returns {key: [N, d]} for the keys of `param_set`. With ``create_graph=True`` the result is
+    differentiable w.r.t. ``X_WC`` (for ∂EIG/∂yaw); the map's own tensors are constants here.
+    """
+    keys = _keys(param_set)
+    cw = _channel_weights(depth_weight)
+    cfg = RenderConfig() if cfg is None else cfg
+    dtype, dev, N = gmap.dtype, gmap.device, len(gmap)
+    X_WC = torch.as_tensor(X_WC, dtype=dtype, device=dev)
+    out = {k: torch.zeros(N, gmap.fisher_prior[k].shape[1], dtype=dtype, device=dev) for k in keys}
+    if N == 0:
+        return out
+    means = gmap.means.detach().requires_grad_(True)
+    log_scales = gmap.log_scales.detach().requires_grad_("log_scales" in keys)
+    quats = None if gmap.quats is None else gmap.quats.detach()
+    opac, colors = gmap.opacities().detach(), gmap.colors().detach()
+    with torch.enable_grad():
+        proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d)
+        n = proj.index.shape[0]
+        if n == 0:
+            return out
+        cap = PairCapture(detach=not create_graph)
+        bg = torch.as_tensor(cfg.background, dtype=dtype, device=dev)
+        rgb, depth, _ = rasterize_projected(
+            proj, opac[proj.index], colors[proj.index], camera, background=bg,
+            sigma_extent=cfg.sigma_extent, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
+            capture=cap,
+        )
+        if cap.sid.shape[0] == 0:
+            return out
+        # Per-splat projection Jacobian of the geometric features: jac [n, 6, 3 (+ S)].
+        geo = torch.cat([proj.mean2d, proj.conic, proj.depth[:, None]], 1)  # [n, 6]
+        thetas = [means] + ([log_scales] if "log_scales" in keys else [])
+        rows = []
+        for a in range(geo.shape[1]):
+            gs = torch.autograd.grad(geo[:, a].sum(), thetas, retain_graph=True,
+                                     create_graph=create_graph, allow_unused=True)
+            gs = [torch.zeros_like(t) if g is None else g for g, t in zip(gs, thetas)]
+            rows.append(torch.cat([g[proj.index] for g in gs], 1))
+        jac = torch.stack(rows, 1)  # [n, 6, 3 + S]
+        acc = {k: torch.zeros(n, out[k].shape[1], dtype=dtype, device=dev) for k in keys}
+        sid, M = cap.sid, cap.sid.shape[0]
+        for ch, weight in enumerate(cw):
+            if weight == 0.0:
+                continue
+            (gp,) = torch.autograd.grad(
+                (rgb, depth), cap.feats, grad_outputs=_grad_outputs(rgb, depth, ch),
+                retain_graph=True, create_graph=create_graph,
+            )  # [M, FEAT_DIM]: pixel gradient of channel ch w.r.t. each pair's features
+            acc["opacities"] = acc["opacities"].index_add(0, sid, weight * gp[:, FEAT_OPACITY] ** 2)
+            if "colors" in keys and ch < 3:
+                acc["colors"] = acc["colors"].index_add(0, sid, weight * gp[:, FEAT_COLOR] ** 2)
+            g_geo = gp[:, _GEO_COLS]
+            for c0 in range(0, M, _CHUNK):
+                s = slice(c0, min(M, c0 + _CHUNK))
+                g_theta = torch.einsum("ma,mak->mk", g_geo[s], jac.index_select(0, sid[s]))
+                acc["means"] = acc["means"].index_add(0, sid[s], weight * g_theta[:, :3] ** 2)
+                if "log_scales" in keys:
+                    acc["log_scales"] = acc["log_scales"].index_add(0, sid[s], weight * g_theta[:, 3:] ** 2)
+    for k in keys:
+        out[k] = out[k].index_add(0, proj.index, acc[k])
+    return out
+
+
+def naive_squared_sum(
+    gmap: GaussianMap,
+    camera: PinholeCamera,
+    X_WC,
+    *,
+    param_set: str = "fast",
+    cfg: RenderConfig | None = None,
+    depth_weight: float = 1.0,
+) -> dict[str, torch.Tensor]:
+    """The (wrong) square of the summed gradient, Σ_c w_c (∂(Σ_p C_pc)/∂θ)², same keys/shapes as
+    `fisher_diagonal`; for tests and comparisons only."""
+    keys = _keys(param_set)
+    cw = _channel_weights(depth_weight)
+    cfg = RenderConfig() if cfg is None else cfg
+    X_WC = torch.as_tensor(X_WC, dtype=gmap.dtype, device=gmap.device).detach()
+    leaves = {
+        "means": gmap.means.detach().requires_grad_(True),
+        "opacities": gmap.opacities().detach().requires_grad_(True),
+        "colors": gmap.colors().detach().requires_grad_(True),
+        "log_scales": gmap.log_scales.detach().requires_grad_(True),
+    }
+    quats = None if gmap.quats is None else gmap.quats.detach()
+    out = {k: torch.zeros(len(gmap), gmap.fisher_prior[k].shape[1], dtype=gmap.dtype, device=gmap.device) for k in keys}
+    if len(gmap) == 0:
+        return out
+    with torch.enable_grad():
+        rgb, depth, _ = render_gaussians(
+            leaves["means"], torch.exp(leaves["log_scales"]), quats, leaves["opacities"],
+            leaves["colors"], camera, X_WC, background=cfg.background, sigma_extent=cfg.sigma_extent,
+            eps2d=cfg.eps2d, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
+        )
+        sums = [rgb[..., 0].sum(), rgb[..., 1].sum(), rgb[..., 2].sum(), depth.sum()]
+        for s, weight in zip(sums, cw):
+            if weight == 0.0 or not s.requires_grad:
+                continue
+            gs = torch.autograd.grad(s, [leaves[k] for k in keys], retain_graph=True, allow_unused=True)
+            for k, g in zip(keys, gs):
+                if g is not None:
+                    out[k] = out[k] + weight * g.reshape(out[k].shape) ** 2
+    return out
+
+
+__all__ = ["fisher_diagonal", "naive_squared_sum", "PARAM_SETS"]
