@@ -26,6 +26,7 @@ import numpy as np
 from drake_riskview.atomic import write_text
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.errors import InputError
+from drake_riskview.figures import PATH_COLORS  # shortest red, executed green (shared)
 from drake_riskview.grid import GridSpec
 
 ROOT = "/riskview"
@@ -48,7 +49,7 @@ class VizConfig:
     field_z: float = 0.005  # metres: height of the 2-D risk heat map plane
     safe_z: float = 0.01  # metres: height of the 2-D safe-set plane
     cell_fill: float = 0.95  # fraction of the grid spacing a drawn cell covers
-    risk_colormap: str = "magma"  # low α (risky) dark, high α (safe) light
+    risk_colormap: str = "cividis"  # low α (risky) dark blue, high α yellow; no red or green
     risk_vmax: float = 2.0  # metres: α at and above this gets the top colour
     unsafe_rgba: tuple = (0.55, 0.0, 0.75, 0.9)  # cells with α < γ
     safe_rgba: tuple = (0.2, 0.6, 1.0, 0.35)
@@ -72,15 +73,6 @@ class VizConfig:
     robot_rgba: tuple = (0.3, 0.3, 0.8, 0.8)
     recording_fps: float = 32.0
     map_snapshot_points: int = 20_000  # per recorded map snapshot (they all live in the HTML)
-
-
-# The paper's colours: ground-truth shortest path red, risk-averse executed path green.
-PATH_COLORS: dict[str, tuple] = {
-    "reference": (0.2, 0.2, 0.2, 1.0),
-    "shortest": (0.9, 0.0, 0.0, 1.0),
-    "executed": (0.0, 0.8, 0.0, 1.0),
-    "local": (0.0, 0.4, 1.0, 1.0),
-}
 
 
 def _rgba(c):

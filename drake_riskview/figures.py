@@ -1,0 +1,294 @@
+"""Matplotlib figures of a run: the top-down map (as in the paper's figure: ground-truth occupancy,
+reference path, ground-truth shortest path in red, risk-averse executed path in green, proxy
+subgoals), a risk heat map, and EIG per waypoint for optimised vs nominal views.
+
+Inputs are plain arrays (grids as ``GridSpec`` + values), so figures can be made from saved runs.
+Each ``plot_*`` draws on a given matplotlib Axes (compose them freely); each ``*_figure`` writes
+one image file atomically (format from the suffix: .png, .pdf, .svg) and returns its path.
+No Drake imports.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drake_riskview.atomic import atomic_path
+from drake_riskview.errors import InputError
+from drake_riskview.grid import GridSpec
+
+# The paper's colours: ground-truth shortest path red, risk-averse executed path green. Shared with
+# viz.py (Meshcat) so the 3-D view and the figures agree.
+PATH_COLORS: dict[str, tuple] = {
+    "reference": (0.2, 0.2, 0.2, 1.0),
+    "shortest": (0.9, 0.0, 0.0, 1.0),
+    "executed": (0.0, 0.8, 0.0, 1.0),
+    "local": (0.0, 0.4, 1.0, 1.0),
+}
+PATH_LABELS = {
+    "reference": "reference path",
+    "shortest": "shortest path (ground truth)",
+    "executed": "risk-averse path (executed)",
+    "local": "local plan",
+}
+PATH_STYLES = {"reference": "--"}
+
+
+@dataclass
+class FigureConfig:
+    """Sizes (inches, points) and colours of the figures."""
+
+    width: float = 6.4  # inches
+    height: float = 5.0  # inches
+    dpi: int = 120
+    occupied_rgb: tuple = (0.35, 0.35, 0.35)
+    free_rgb: tuple = (1.0, 1.0, 1.0)
+    unknown_rgb: tuple = (0.85, 0.85, 0.9)
+    path_linewidth: float = 2.5  # points
+    marker_size: float = 9.0  # points
+    subgoal_rgb: tuple = (1.0, 0.6, 0.0)
+    risk_colormap: str = "cividis"  # low α (risky) dark blue, high α yellow; no red or green
+    risk_vmax: float = 2.0  # metres: α at and above this gets the top colour
+    gamma_rgb: tuple = (0.85, 0.1, 0.85)  # the α = γ contour (magenta, as unsafe cells in viz)
+    optimized_rgb: tuple = (0.0, 0.45, 0.9)
+    nominal_rgb: tuple = (0.6, 0.6, 0.6)
+
+
+def _xy(name: str, p) -> np.ndarray:
+    """[K, 2|3] -> [K, 2] metres (x, y)."""
+    p = np.asarray(p.detach().cpu().numpy() if hasattr(p, "detach") else p, dtype=float)
+    if p.size == 0:
+        return np.zeros((0, 2))
+    if p.ndim == 1 and p.shape[0] in (2, 3):
+        p = p[None]
+    if p.ndim != 2 or p.shape[1] not in (2, 3):
+        raise InputError(f"{name} must be [K, 2|3] metres, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"{name} contains non-finite values")
+    return p[:, :2]
+
+
+def grid_extent(grid: GridSpec) -> tuple[float, float, float, float]:
+    """imshow extent (left, right, bottom, top) of a grid's x-y cells, metres."""
+    lo, hi, h = grid.lower[:2], grid.upper[:2], grid.spacing
+    return (lo[0] - h / 2, hi[0] + h / 2, lo[1] - h / 2, hi[1] + h / 2)
+
+
+def _layer_2d(grid: GridSpec, values, z, reduce, what: str) -> tuple[GridSpec, np.ndarray]:
+    """A 2-D [nx, ny] view of grid values: 2-D as is; 3-D needs z (a height or a (lo, hi) range)."""
+    values = np.asarray(values)
+    if values.shape != grid.shape:
+        raise InputError(f"{what} has shape {values.shape}, the grid is {grid.shape}")
+    if grid.ndim == 2:
+        return grid, values
+    if z is None:
+        raise InputError(f"{what} is on a 3-D grid: pass z (a height in metres, or (z_min, z_max))")
+    zs = grid.axes()[2]
+    if np.ndim(z) == 0:
+        k = int(np.clip(np.rint((float(z) - grid.origin[2]) / grid.spacing), 0, grid.shape[2] - 1))
+        return grid.project_2d(), values[:, :, k]
+    ks = np.nonzero((zs >= z[0] - 1e-9) & (zs <= z[1] + 1e-9))[0]
+    if len(ks) == 0:
+        raise InputError(f"z range {z} holds no layer of the grid (z from {zs[0]} to {zs[-1]})")
+    return grid.project_2d(), reduce(values[:, :, ks], axis=2)
+
+
+def _new_figure(cfg: FigureConfig):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt.figure(figsize=(cfg.width, cfg.height), dpi=cfg.dpi)
+
+
+def save_figure(fig, path: str | os.PathLike) -> Path:
+    """Write a figure atomically and close it; returns the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=fig.dpi, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+    plt.close(fig)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# Top-down map
+# ------------------------------------------------------------------------------------------------
+def plot_occupancy(ax, grid: GridSpec, occupied, *, known=None, z=None, cfg: FigureConfig | None = None):
+    """Ground-truth (or observed) occupancy as an image: ``occupied`` bool [grid.shape]; optional
+    ``known`` bool [grid.shape] (cells never observed get ``cfg.unknown_rgb``). A 3-D grid is
+    reduced over ``z`` (a cell column is occupied if any layer in the range is)."""
+    cfg = cfg or FigureConfig()
+    grid2, occ = _layer_2d(grid, np.asarray(occupied, dtype=bool), z, np.any, "occupancy")
+    img = np.empty(occ.shape + (3,))
+    img[:] = cfg.free_rgb
+    if known is not None:
+        _, kn = _layer_2d(grid, np.asarray(known, dtype=bool), z, np.any, "known mask")
+        img[~kn] = cfg.unknown_rgb
+    img[occ] = cfg.occupied_rgb
+    ax.imshow(np.transpose(img, (1, 0, 2)), origin="lower", extent=grid_extent(grid2),
+              interpolation="nearest")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def plot_paths(ax, paths: Mapping[str, object], *, cfg: FigureConfig | None = None,
+               colors: Mapping[str, tuple] | None = None):
+    """Paths {name: [K, 2|3] metres} in the shared colours (shortest red, executed green)."""
+    cfg = cfg or FigureConfig()
+    colors = {**PATH_COLORS, **(colors or {})}
+    for name, p in paths.items():
+        xy = _xy(f"path '{name}'", p)
+        if len(xy) == 0:
+            continue
+        ax.plot(xy[:, 0], xy[:, 1], PATH_STYLES.get(name, "-"), color=colors.get(name, "k"),
+                lw=cfg.path_linewidth, label=PATH_LABELS.get(name, name), solid_capstyle="round")
+
+
+def plot_subgoals(ax, subgoals, *, cfg: FigureConfig | None = None, label="proxy subgoals"):
+    """Proxy subgoals [M, 2|3] metres as stars."""
+    cfg = cfg or FigureConfig()
+    xy = _xy("subgoals", subgoals)
+    if len(xy):
+        ax.plot(xy[:, 0], xy[:, 1], "*", color=cfg.subgoal_rgb, ms=cfg.marker_size * 1.6,
+                mec="k", mew=0.6, ls="none", label=label)
+
+
+def plot_start_goal(ax, start, goal, *, cfg: FigureConfig | None = None):
+    cfg = cfg or FigureConfig()
+    s, g = _xy("start", start)[0], _xy("goal", goal)[0]
+    ax.plot(*s, "o", color="k", ms=cfg.marker_size, label="start", ls="none")
+    ax.plot(*g, "X", color="k", ms=cfg.marker_size, label="goal", ls="none")
+
+
+def topdown_figure(
+    out: str | os.PathLike, grid: GridSpec, occupied, *, paths: Mapping[str, object] | None = None,
+    subgoals=None, known=None, z=None, title: str = "", cfg: FigureConfig | None = None,
+) -> Path:
+    """The paper-style top-down map: occupancy, reference / shortest (red) / executed (green)
+    paths, proxy subgoals, start and goal. Writes ``out``; returns its path."""
+    cfg = cfg or FigureConfig()
+    fig = _new_figure(cfg)
+    ax = fig.add_subplot(1, 1, 1)
+    plot_occupancy(ax, grid, occupied, known=known, z=z, cfg=cfg)
+    paths = dict(paths or {})
+    plot_paths(ax, paths, cfg=cfg)
+    if subgoals is not None:
+        plot_subgoals(ax, subgoals, cfg=cfg)
+    ref = paths.get("reference")
+    if ref is not None and len(_xy("reference", ref)) >= 2:
+        r = _xy("reference", ref)
+        plot_start_goal(ax, r[0], r[-1], cfg=cfg)
+    if title:
+        ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize="small", framealpha=0.85)
+    return save_figure(fig, out)
+
+
+# ------------------------------------------------------------------------------------------------
+# Risk heat map
+# ------------------------------------------------------------------------------------------------
+def plot_risk(ax, grid: GridSpec, alpha, *, gamma: float | None = None, z=None,
+              cfg: FigureConfig | None = None):
+    """α (metres, low = risky) as a heat map, with the α = γ contour (the safe-set boundary).
+    A 3-D grid is reduced by the min over ``z`` (a range) or sliced at ``z`` (a height).
+    Returns the image artist (for a colour bar)."""
+    cfg = cfg or FigureConfig()
+    grid2, a = _layer_2d(grid, np.asarray(alpha, dtype=float), z, np.min, "risk field")
+    im = ax.imshow(a.T, origin="lower", extent=grid_extent(grid2), cmap=cfg.risk_colormap,
+                   vmin=0.0, vmax=cfg.risk_vmax, interpolation="nearest")
+    if gamma is not None and a.shape[0] > 1 and a.shape[1] > 1 and a.min() < gamma < a.max():
+        xs, ys = grid2.axes()
+        ax.contour(xs, ys, a.T, levels=[gamma], colors=[cfg.gamma_rgb], linewidths=1.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return im
+
+
+def risk_figure(
+    out: str | os.PathLike, grid: GridSpec, alpha, *, gamma: float | None = None, z=None,
+    paths: Mapping[str, object] | None = None, title: str = "AV@R risk field α",
+    cfg: FigureConfig | None = None,
+) -> Path:
+    """Risk heat map with a colour bar (metres), the γ contour and optional paths."""
+    cfg = cfg or FigureConfig()
+    fig = _new_figure(cfg)
+    ax = fig.add_subplot(1, 1, 1)
+    im = plot_risk(ax, grid, alpha, gamma=gamma, z=z, cfg=cfg)
+    fig.colorbar(im, ax=ax, label="α [m] (low = risky)")
+    if paths:
+        plot_paths(ax, paths, cfg=cfg)
+        ax.legend(loc="best", fontsize="small", framealpha=0.85)
+    if title:
+        ax.set_title(title + (f" (γ = {gamma:g} m)" if gamma is not None else ""))
+    return save_figure(fig, out)
+
+
+# ------------------------------------------------------------------------------------------------
+# EIG per waypoint
+# ------------------------------------------------------------------------------------------------
+def eig_gain_percent(optimized, nominal) -> np.ndarray:
+    """Per-waypoint % EIG gain of the optimised view over the nominal one, [K] (NaN where the
+    nominal EIG is 0)."""
+    o, n = np.asarray(optimized, dtype=float), np.asarray(nominal, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(n != 0, 100.0 * (o - n) / np.abs(n), np.nan)
+
+
+def eig_figure(
+    out: str | os.PathLike, optimized: Sequence[float], nominal: Sequence[float], *,
+    title: str = "EIG per waypoint", cfg: FigureConfig | None = None,
+) -> Path:
+    """Grouped bars of EIG of the optimised vs the nominal (heading along the path) view at each
+    local waypoint, with the mean % gain in the title. ``optimized``, ``nominal``: [K]."""
+    cfg = cfg or FigureConfig()
+    o, n = np.asarray(optimized, dtype=float), np.asarray(nominal, dtype=float)
+    if o.ndim != 1 or o.shape != n.shape:
+        raise InputError(f"optimized and nominal EIG must be [K] of equal length, got {o.shape} and {n.shape}")
+    if not (np.all(np.isfinite(o)) and np.all(np.isfinite(n))):
+        raise InputError("EIG values must be finite")
+    fig = _new_figure(cfg)
+    ax = fig.add_subplot(1, 1, 1)
+    k = np.arange(len(o))
+    w = 0.4
+    ax.bar(k - w / 2, n, w, color=cfg.nominal_rgb, label="nominal view")
+    ax.bar(k + w / 2, o, w, color=cfg.optimized_rgb, label="optimised view (NBV)")
+    ax.set_xlabel("local waypoint")
+    ax.set_ylabel("EIG")
+    if len(k):
+        ax.set_xticks(k)
+    gain = eig_gain_percent(o, n)
+    if np.any(np.isfinite(gain)):
+        title = f"{title} (mean gain {np.nanmean(gain):+.1f} %)"
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize="small")
+    return save_figure(fig, out)
+
+
+def save_run_figures(
+    out_dir: str | os.PathLike, *, grid: GridSpec | None = None, occupied=None,
+    paths: Mapping[str, object] | None = None, subgoals=None, risk: tuple | None = None,
+    gamma: float | None = None, eig: tuple | None = None, z=None, cfg: FigureConfig | None = None,
+) -> dict[str, Path]:
+    """The run's figures into ``out_dir``: topdown.png (needs grid + occupied), risk.png (risk =
+    (GridSpec, α)), eig.png (eig = (optimised [K], nominal [K])). Returns {name: path}."""
+    out_dir = Path(out_dir)
+    written: dict[str, Path] = {}
+    if grid is not None and occupied is not None:
+        written["topdown"] = topdown_figure(out_dir / "topdown.png", grid, occupied, paths=paths,
+                                            subgoals=subgoals, z=z, cfg=cfg)
+    if risk is not None:
+        written["risk"] = risk_figure(out_dir / "risk.png", risk[0], risk[1], gamma=gamma, z=z,
+                                      paths=paths, cfg=cfg)
+    if eig is not None and len(eig[0]):
+        written["eig"] = eig_figure(out_dir / "eig.png", eig[0], eig[1], cfg=cfg)
+    return written
