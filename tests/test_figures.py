@@ -83,7 +83,7 @@ def test_topdown_3d_occupancy_and_unknown(tmp_path):
 
 
 def test_risk_figure(tmp_path, scene):
-    grid, occupied, paths = scene
+    grid, _, paths = scene
     alpha = np.linalg.norm(grid.points(), axis=1).reshape(grid.shape) - 0.5
     out = figures.risk_figure(tmp_path / "risk.pdf", grid, alpha, gamma=0.45)
     assert out.is_file() and out.read_bytes()[:4] == b"%PDF"
