@@ -1,0 +1,133 @@
+"""Adapters from the algorithm modules (mapping, risk_field, observed, planning, eig, nbv) to the
+callables the loop's systems wrap (`LoopCores`). Kept here so each system stays a thin shell
+and the algorithm modules keep their own APIs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drake_riskview.config import Scenario
+from drake_riskview.grid import GridSpec
+from drake_riskview.systems.builder import LoopCores
+from drake_riskview.systems.handles import MapHandle, RiskSnapshot
+from drake_riskview.systems.planner import LocalPlanResult
+
+
+def splat_arrays_np(gmap):
+    """(means [N,3], scales [N,1|3], opacities [N], quats [N,4] | None) as float64 numpy."""
+    import torch
+
+    with torch.no_grad():
+        means = gmap.means.detach().double().cpu().numpy()
+        scales = gmap.scales().detach().double().cpu().numpy()
+        opac = gmap.opacities().detach().double().cpu().numpy()
+        quats = None if gmap.quats is None else gmap.quats.detach().double().cpu().numpy()
+    return means, scales, opac, quats
+
+
+def risk_grid(scenario: Scenario, bounds_min, bounds_max) -> GridSpec:
+    """The 3-D risk grid over the scene's x-y bounds (plus `loop.risk_margin_m`) and the
+    robot's body heights."""
+    from drake_riskview.risk_field import ground_grid
+
+    m = scenario.loop.risk_margin_m
+    lo = np.asarray(bounds_min, float)[:2] - m
+    hi = np.asarray(bounds_max, float)[:2] + m
+    return ground_grid(lo, hi, scenario.risk, (scenario.robot.body_z_min, scenario.robot.body_z_max))
+
+
+def risk_from_map(gmap, scenario: Scenario, grid3: GridSpec):
+    """A `risk_field.RiskField` computed from a GaussianMap on grid3 (full recomputation)."""
+    from drake_riskview.risk_field import RiskField as RiskFieldCore
+
+    rf = RiskFieldCore(grid3, scenario.risk,
+                       body_z=(scenario.robot.body_z_min, scenario.robot.body_z_max))
+    means, scales, opac, quats = splat_arrays_np(gmap)
+    if len(means):
+        rf.compute(means, scales, opac, quats if scenario.risk.anisotropic else None)
+    return rf
+
+
+def observed_free_2d(observed, grid2: GridSpec, body_z) -> np.ndarray | None:
+    """The observed-free mask of `observed` on the 2-D planning grid, or None if unknown."""
+    if observed is None:
+        return None
+    free = np.asarray(observed.free_mask_2d(body_z), dtype=bool)
+    return free if free.shape == tuple(grid2.shape) else None
+
+
+def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -> LoopCores:
+    """The real cores for `scenario`: mapping.SplatMapper + observed space, the AV@R risk field,
+    planning.plan_segment + forward_mask, and nbv.select_view with proximity weights (or the
+    nominal view when ``scenario.nbv.enabled`` is false)."""
+    from drake_riskview import mapping
+
+    grid3 = risk_grid(scenario, bounds_min, bounds_max)
+    grid2 = grid3.project_2d()
+    gamma = scenario.planning.gamma
+
+    body_z = (scenario.robot.body_z_min, scenario.robot.body_z_max)
+    ref0 = np.asarray(scenario.reference_waypoints[0], float)[:2]
+
+    def make_mapping_core():
+        from drake_riskview.observed import ObservedSpace
+
+        core = mapping.SplatMapper(camera, scenario.mapping, scenario.render)
+        observed = ObservedSpace(grid3, scenario.risk)
+        # The robot stands on its own footprint, which its forward camera cannot see.
+        r = scenario.robot.radius
+        observed.mark_free_box([ref0[0] - r, ref0[1] - r, body_z[0]], [ref0[0] + r, ref0[1] + r, body_z[1]])
+        return core, observed
+
+    def compute_risk(handle: MapHandle) -> RiskSnapshot:
+        rf = risk_from_map(handle.gmap, scenario, grid3)
+        alpha = rf.values
+        free = observed_free_2d(handle.observed, grid2, body_z)
+        safe = alpha >= gamma
+        if free is not None and scenario.risk.unknown_is_unsafe:
+            safe = safe & free
+        return RiskSnapshot(grid=grid2, alpha=alpha, safe=safe, observed_free=free,
+                            map_version=handle.version, capture_count=handle.capture_count,
+                            field=rf)
+
+    def plan(start, goal, risk: RiskSnapshot, delta: float, margin: float) -> LocalPlanResult:
+        from drake_riskview import planning
+
+        lp = planning.plan_segment(
+            risk.grid, risk.alpha, start, goal, scenario.planning,
+            safe=risk.safe, proxy_radius=delta, region_margin=margin)
+        ok = lp.path is not None and len(lp.path) > 0 and str(lp.status).lower().endswith("ok")
+        if not ok:
+            return LocalPlanResult(ok=False, reason=lp.reason or str(lp.status))
+        path = np.asarray(lp.path, dtype=float)[:, :2]
+        a_path = risk.field.at(path)
+        mask = planning.forward_mask(path, a_path, scenario.planning.mask_beta1,
+                                     scenario.planning.mask_beta2)
+        return LocalPlanResult(ok=True, path=path, subgoal=np.asarray(lp.subgoal, float)[:2],
+                               is_proxy=bool(lp.is_proxy), reason=lp.reason, mask=mask,
+                               mask_centers=np.asarray(mask.centers), mask_radii=np.asarray(mask.radii))
+
+    def nbv(handle: MapHandle, plan_snap, k: int, risk, nominal_yaw: float):
+        from drake_riskview import eig as eig_mod
+        from drake_riskview import nbv as nbv_mod
+
+        gmap = handle.gmap
+        if gmap is None or len(gmap) == 0:
+            return nominal_yaw, 0.0, 0.0
+        p = np.asarray(plan_snap.path[k], dtype=float)
+        means = gmap.means.detach().double().numpy()
+        if plan_snap.mask is not None:
+            mask = np.asarray(plan_snap.mask.contains(means), dtype=bool)
+        else:
+            mask = np.ones(len(means), dtype=bool)
+        free = risk.safe if risk is not None else np.ones(grid2.shape, dtype=bool)
+        c = scenario.nbv
+        weights = eig_mod.proximity_weights(grid2, free, p, means, c.weight_a, c.weight_b,
+                                            c.unreachable_distance)
+        res = nbv_mod.select_view(gmap, p, nominal_yaw, camera, X_BC, mask, weights, c,
+                                  render_cfg=scenario.render)
+        return float(res.yaw), float(res.eig), float(res.nominal_eig)
+
+    return LoopCores(make_mapping_core=make_mapping_core, compute_risk=compute_risk, plan=plan,
+                     nbv=nbv if scenario.nbv.enabled else None,
+                     extra={"grid3": grid3, "grid2": grid2})
