@@ -46,6 +46,10 @@ class SceneConfig:
     # Evaluation / planning bounds of the world, x-y (metres). Empty = taken from the scene.
     bounds_min: list[float] = field(default_factory=list)
     bounds_max: list[float] = field(default_factory=list)
+    # Ground truth (groundtruth.py): occupancy-grid spacing for the "Shortest" baseline and the
+    # height step at which the robot's body slab is sampled (metres).
+    gt_grid_spacing: float = 0.05
+    gt_height_step: float = 0.05
 
 
 @dataclass

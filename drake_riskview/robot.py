@@ -26,12 +26,14 @@ RENDERER_NAME = "riskview_vtk"
 ROBOT_MODEL = "riskview_robot"
 BASE_BODY = "base"
 # Lights of the VTK renderer: (frame, direction, intensity). Drake's default is one directional
-# light along the optical axis, which leaves the floor and side walls black; two world-frame
-# lights from above (from opposite sides) keep every upward or vertical face lit.
+# light along the optical axis, which leaves the floor and side walls black; four world-frame
+# lights from above (from the four diagonals) keep every upward or vertical face lit.
 LIGHTS = (
-    ("camera", (0.0, 0.0, 1.0), 0.5),
-    ("world", (0.4, 0.6, -1.0), 0.45),
-    ("world", (-0.6, -0.3, -1.0), 0.45),
+    ("camera", (0.0, 0.0, 1.0), 0.4),
+    ("world", (0.6, 0.6, -0.5), 0.4),
+    ("world", (-0.6, 0.6, -0.5), 0.4),
+    ("world", (0.6, -0.6, -0.5), 0.4),
+    ("world", (-0.6, -0.6, -0.5), 0.4),
 )
 
 

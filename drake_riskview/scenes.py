@@ -378,6 +378,8 @@ def repaired_mesh_obj(path: Path, scale: float = 1.0) -> Path:
     if len(mesh.faces) == 0:
         raise SceneError(f"mesh file {path} has no triangles")
     mesh.apply_scale(scale)
+    # Per-face normals: merged vertices would average normals across sharp edges (walls, boxes).
+    mesh.unmerge_vertices()
     text = trimesh.exchange.obj.export_obj(mesh, include_normals=True, include_texture=False,
                                            include_color=False)
     write_text(out, text)
@@ -425,7 +427,7 @@ def scene_model_files(scenario: Scenario) -> list[Path]:
     raise SceneError(f"unknown scene.kind {sc.kind!r}")
 
 
-def _mesh_scene_sdf(obj: Path, pose, floor: Path | None) -> str:
+def _mesh_scene_sdf(obj: Path, pose) -> str:
     x, y, z, r, p, yw = pose
     return (
         '<?xml version="1.0"?>\n<sdf version="1.9">\n  <model name="mesh_scene">\n'
@@ -477,7 +479,7 @@ def add_scene(plant, scenario: Scenario) -> list:
     instances = []
     try:
         if sc.kind == "mesh":
-            instances += parser.AddModelsFromString(_mesh_scene_sdf(files[0], sc.mesh_pose, None), "sdf")
+            instances += parser.AddModelsFromString(_mesh_scene_sdf(files[0], sc.mesh_pose), "sdf")
         else:
             for f in files:
                 instances += parser.AddModels(str(f))
@@ -488,8 +490,6 @@ def add_scene(plant, scenario: Scenario) -> list:
     if sc.kind == "office":
         office = instances[0]
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("wall1", office), RigidTransform())
-    if sc.kind in ("mesh",):
-        pass
     return instances
 
 

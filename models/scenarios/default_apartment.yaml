@@ -1,0 +1,16 @@
+# The embedded default apartment (10 x 8 m): living room (x 0-6, y 0-5), kitchen (x 6-10, y 0-5),
+# bedroom (y 5-8), 1 m doorways at (6, 2-3), (2-3, 5) and (7.5-8.5, 5).
+# The reference path grazes the table and the kitchen counter, and waypoint 3 (8.6, 2.6) lies
+# INSIDE the kitchen island, so safe refinement needs a proxy subgoal there.
+name: default_apartment
+scene:
+  kind: apartment
+reference_waypoints:
+  - [1.0, 1.0]     # start, living room
+  - [3.0, 2.75]    # just south of the table
+  - [6.0, 2.5]     # kitchen doorway
+  - [8.6, 2.6]     # inside the kitchen island
+  - [8.0, 5.0]     # bedroom doorway
+  - [8.8, 6.3]     # goal, bedroom, in front of the desk
+start_yaw: 0.5
+camera: {width: 160, height: 120}
