@@ -1,0 +1,391 @@
+"""Safe local planning on the risk field: local region, safe set, proxy subgoal, A*, forward mask.
+
+Per reference segment z_j → z_{j+1} (DESIGN.md §2):
+  Q_j    grid cells in the box around the segment, widened by ``PlanningConfig.region_margin``;
+  Q_j^f  cells of Q_j with α ≥ γ (and, when an observed-free mask is given, observed free);
+  proxy  when z_{j+1} ∉ Q_j^f: argmax α over Q_j^f ∩ B(z_{j+1}, δ) (ties: nearest the goal);
+         by default only among cells connected to the start (``proxy_reachable_only``);
+  A*     over Q_j^f, 4/8-connected (2-D) or 6/26-connected (3-D), cost = length × (1 + λ γ/α_v)
+         (λ = ``risk_penalty``, α_v the field at the cell entered), octile-type heuristic
+         (admissible and consistent since the multiplier is ≥ 1).
+The start cell itself is allowed even when it is unsafe (the robot is already there and the
+plan is how it leaves); every other path cell satisfies α ≥ γ. Diagonal steps between two safe
+cells are allowed even when the cells beside them are not (α is ~1-Lipschitz, so the step's
+midpoint keeps α ≥ γ − h/√2 at worst).
+
+Ordinary outcomes (no proxy, unreachable, outside the grid) are typed results, never exceptions.
+"""
+
+from __future__ import annotations
+
+import enum
+import heapq
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from drake_riskview.config import PlanningConfig
+from drake_riskview.errors import InputError
+from drake_riskview.grid import GridSpec
+
+
+class PlanStatus(enum.Enum):
+    OK = "ok"  # path to the reference waypoint itself
+    PROXY = "proxy"  # path to a proxy subgoal near an unsafe reference waypoint
+    NO_PROXY = "no_proxy"  # the waypoint is unsafe and no safe cell lies within δ: explore
+    UNREACHABLE = "unreachable"  # (proxy) goal is safe but not connected to the start in Q_j^f
+    START_OUTSIDE = "start_outside"  # the start is outside the grid
+    GOAL_OUTSIDE = "goal_outside"  # the reference waypoint is outside the grid
+    BUDGET = "budget"  # A* hit PlanningConfig.max_expansions
+
+
+@dataclass
+class LocalPlan:
+    """Result of `plan_segment`. path: [K, D] metres (cell centres, start first; empty when no
+    plan); waypoints: [M, D] metres taken from the path at the waypoint spacing (start excluded,
+    last = subgoal); subgoal: [D] metres or None; cost: path cost (metres × risk multiplier)."""
+
+    status: PlanStatus
+    path: np.ndarray
+    subgoal: np.ndarray | None
+    is_proxy: bool
+    reason: str
+    waypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    cost: float = math.inf
+    expansions: int = 0
+    region: tuple[np.ndarray, np.ndarray] | None = None  # (lo, hi) vertex indices, inclusive
+
+    @property
+    def ok(self) -> bool:
+        return self.status in (PlanStatus.OK, PlanStatus.PROXY)
+
+
+# ------------------------------------------------------------------------------------------------
+# A* on a boolean grid
+# ------------------------------------------------------------------------------------------------
+def neighbour_offsets(ndim: int, connectivity: int) -> np.ndarray:
+    """Neighbour steps [C, ndim] (ints) for 4/8 (2-D) or 6/26 (3-D) connectivity."""
+    if (ndim, connectivity) not in ((2, 4), (2, 8), (3, 6), (3, 26)):
+        raise InputError(f"connectivity {connectivity} does not fit a {ndim}-D grid; use 4 or 8 (2-D), "
+                         f"6 or 26 (3-D)")
+    steps = [d for d in itertools.product((-1, 0, 1), repeat=ndim) if any(d)]
+    if connectivity in (4, 6):
+        steps = [d for d in steps if sum(map(abs, d)) == 1]
+    return np.array(steps, dtype=np.int64)
+
+
+def grid_heuristic(shape, goal, spacing: float, connectivity: int) -> np.ndarray:
+    """Exact obstacle-free shortest-path length (metres) from every cell to `goal` under the
+    given connectivity: Manhattan for 4/6, octile for 8, its 3-D analogue for 26. [shape]."""
+    d = np.abs(np.indices(shape) - np.asarray(goal).reshape((-1,) + (1,) * len(shape))).astype(float)
+    if connectivity in (4, 6):
+        return spacing * d.sum(axis=0)
+    d = -np.sort(-d, axis=0)  # descending per cell
+    if len(shape) == 2:
+        return spacing * (d[0] + (math.sqrt(2) - 1) * d[1])
+    return spacing * (d[0] + (math.sqrt(2) - 1) * d[1] + (math.sqrt(3) - math.sqrt(2)) * d[2])
+
+
+def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, *,
+          multiplier: np.ndarray | None = None, max_expansions: int = 0):
+    """Shortest path on a boolean grid by A* (heapq, flat indices, precomputed offsets).
+
+    Args:
+      passable: [shape] bool (2-D or 3-D); the start is treated as passable.
+      start, goal: vertex indices (D ints) inside the grid.
+      spacing: metres per cell.
+      multiplier: optional [shape] float >= 1, cost factor of entering a cell.
+      max_expansions: stop after this many expansions (0 = no limit).
+    Returns (path [K, D] int indices or None, cost metres, expansions, hit_budget).
+    """
+    shape = passable.shape
+    nd = len(shape)
+    pshape = tuple(n + 2 for n in shape)  # a False border: neighbour offsets never wrap
+    free_p = np.zeros(pshape, dtype=bool)
+    free_p[tuple(slice(1, -1) for _ in shape)] = passable
+    s = tuple(int(i) + 1 for i in start)
+    t = tuple(int(i) + 1 for i in goal)
+    free_p[s] = True
+    strides = np.array([int(np.prod(pshape[a + 1:])) for a in range(nd)], dtype=np.int64)
+    steps = neighbour_offsets(nd, connectivity)
+    nbrs = [(int(o), float(spacing * math.sqrt(float((d * d).sum()))))
+            for o, d in zip(steps @ strides, steps)]
+    H = grid_heuristic(pshape, t, spacing, connectivity).ravel().tolist()
+    free = bytearray(free_p.ravel().tobytes())
+    n = len(free)
+    src = int(np.dot(s, strides))
+    dst = int(np.dot(t, strides))
+    g = [math.inf] * n
+    parent = [-1] * n
+    closed = bytearray(n)
+    g[src] = 0.0
+    heap = [(H[src], H[src], src)]
+    push, pop = heapq.heappush, heapq.heappop
+    expansions = 0
+    limit = max_expansions if max_expansions > 0 else n + 1
+    found = False
+    if multiplier is None:
+        while heap:
+            _, _, u = pop(heap)
+            if closed[u]:
+                continue
+            if u == dst:
+                found = True
+                break
+            closed[u] = 1
+            expansions += 1
+            if expansions > limit:
+                break
+            gu = g[u]
+            for off, L in nbrs:
+                v = u + off
+                if free[v] and not closed[v]:
+                    nv = gu + L
+                    if nv < g[v]:
+                        g[v] = nv
+                        parent[v] = u
+                        hv = H[v]
+                        push(heap, (nv + hv, hv, v))
+    else:
+        mult_p = np.ones(pshape)
+        mult_p[tuple(slice(1, -1) for _ in shape)] = multiplier
+        mult = mult_p.ravel().tolist()
+        while heap:
+            _, _, u = pop(heap)
+            if closed[u]:
+                continue
+            if u == dst:
+                found = True
+                break
+            closed[u] = 1
+            expansions += 1
+            if expansions > limit:
+                break
+            gu = g[u]
+            for off, L in nbrs:
+                v = u + off
+                if free[v] and not closed[v]:
+                    nv = gu + L * mult[v]
+                    if nv < g[v]:
+                        g[v] = nv
+                        parent[v] = u
+                        hv = H[v]
+                        push(heap, (nv + hv, hv, v))
+    if not found:
+        return None, math.inf, expansions, expansions > limit
+    chain = [dst]
+    while chain[-1] != src:
+        chain.append(parent[chain[-1]])
+    flat = np.array(chain[::-1], dtype=np.int64)
+    idx = np.stack(np.unravel_index(flat, pshape), axis=-1) - 1
+    return idx, g[dst], expansions, False
+
+
+def grid_graph(passable: np.ndarray, spacing: float, connectivity: int, *, start=None,
+               multiplier: np.ndarray | None = None):
+    """The same graph as `astar` searches, as a scipy CSR matrix over flat (C-order) indices
+    (for independent checks with scipy.sparse.csgraph and for benchmarks)."""
+    from scipy.sparse import csr_matrix
+
+    free = np.array(passable, dtype=bool)
+    if start is not None:
+        free[tuple(start)] = True
+    shape = free.shape
+    mult = np.ones(shape) if multiplier is None else np.asarray(multiplier, dtype=float)
+    rows, cols, w = [], [], []
+    idx = np.indices(shape).reshape(len(shape), -1).T
+    for d in neighbour_offsets(len(shape), connectivity):
+        nb = idx + d
+        ok = np.all((nb >= 0) & (nb < np.array(shape)), axis=1)
+        a, b = idx[ok], nb[ok]
+        keep = free[tuple(a.T)] & free[tuple(b.T)]
+        a, b = a[keep], b[keep]
+        rows.append(np.ravel_multi_index(tuple(a.T), shape))
+        cols.append(np.ravel_multi_index(tuple(b.T), shape))
+        w.append(spacing * math.sqrt(float((d * d).sum())) * mult[tuple(b.T)])
+    n = free.size
+    return csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+
+# ------------------------------------------------------------------------------------------------
+# Segment planning
+# ------------------------------------------------------------------------------------------------
+def segment_region(grid: GridSpec, z_a, z_b, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inclusive vertex-index box (lo [D], hi [D]) of the region Q_j around z_a → z_b (metres)
+    widened by `margin` metres, clipped to the grid."""
+    z_a, z_b = np.asarray(z_a, float), np.asarray(z_b, float)
+    lo = np.ceil((np.minimum(z_a, z_b) - margin - grid.lower) / grid.spacing - 1e-9).astype(np.int64)
+    hi = np.floor((np.maximum(z_a, z_b) + margin - grid.lower) / grid.spacing + 1e-9).astype(np.int64)
+    top = np.asarray(grid.shape) - 1
+    return np.clip(lo, 0, top), np.clip(hi, 0, top)
+
+
+def extract_waypoints(path: np.ndarray, spacing: float) -> np.ndarray:
+    """Path vertices (path [K, D] metres) at arc-length multiples of `spacing`, start excluded,
+    end always included. [M, D] metres (every waypoint is a path cell, hence safe)."""
+    if len(path) < 2:
+        return path[1:].copy()
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    picks, nxt = [], spacing
+    for i in range(1, len(path)):
+        if arc[i] >= nxt - 1e-9:
+            picks.append(i)
+            nxt = arc[i] + spacing
+    if not picks or picks[-1] != len(path) - 1:
+        picks.append(len(path) - 1)
+    return path[picks].copy()
+
+
+def _connectivity_structure(ndim: int, connectivity: int) -> np.ndarray:
+    return ndimage.generate_binary_structure(ndim, 1 if connectivity in (4, 6) else ndim)
+
+
+def plan_segment(
+    alpha: np.ndarray,  # [grid.shape] metres, the planning field (low = risky)
+    grid: GridSpec,  # 2-D (ground) or 3-D (aerial) planning grid
+    z_start,  # [D] metres, where the robot is
+    z_goal,  # [D] metres, the next reference waypoint
+    cfg: PlanningConfig,
+    *,
+    observed_free: np.ndarray | None = None,  # [grid.shape] bool; None = everything observed
+    proxy_radius: float | None = None,  # δ, metres; default cfg.proxy_radius
+) -> LocalPlan:
+    """Plan z_start → z_goal over the safe set of the local region (see module docstring)."""
+    alpha = np.asarray(alpha, dtype=float)
+    if alpha.shape != grid.shape:
+        raise InputError(f"alpha has shape {alpha.shape}, the grid {grid.shape}")
+    if np.any(np.isnan(alpha)):
+        raise InputError("alpha contains NaN; recompute the risk field (inf is allowed: no obstacle)")
+    if observed_free is not None:
+        observed_free = np.asarray(observed_free, dtype=bool)
+        if observed_free.shape != grid.shape:
+            raise InputError(f"observed_free has shape {observed_free.shape}, the grid {grid.shape}")
+    D = grid.ndim
+    z_start = np.asarray(z_start, dtype=float).reshape(-1)
+    z_goal = np.asarray(z_goal, dtype=float).reshape(-1)
+    for name, z in (("z_start", z_start), ("z_goal", z_goal)):
+        if z.shape != (D,) or not np.all(np.isfinite(z)):
+            raise InputError(f"{name} must be {D} finite coordinates (metres) for a {D}-D grid, got {z}")
+    delta = cfg.proxy_radius if proxy_radius is None else float(proxy_radius)
+    empty = np.zeros((0, D))
+
+    def fail(status, reason, **kw):
+        return LocalPlan(status, empty, kw.pop("subgoal", None), kw.pop("is_proxy", False), reason,
+                         waypoints=empty, **kw)
+
+    if not grid.contains(z_start):
+        return fail(PlanStatus.START_OUTSIDE, f"start {z_start} is outside the grid "
+                    f"[{grid.lower}, {grid.upper}]")
+    if not grid.contains(z_goal):
+        return fail(PlanStatus.GOAL_OUTSIDE, f"goal {z_goal} is outside the grid "
+                    f"[{grid.lower}, {grid.upper}]")
+    lo, hi = segment_region(grid, z_start, z_goal, cfg.region_margin)
+    sl = tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi))
+    a_r = alpha[sl]
+    safe = a_r >= cfg.gamma
+    if observed_free is not None:
+        safe &= observed_free[sl]
+    s_loc = grid.world_to_index(z_start) - lo
+    g_loc = grid.world_to_index(z_goal) - lo
+    region = (lo, hi)
+    passable = safe.copy()
+    passable[tuple(s_loc)] = True
+    # Connected component of the start (cheap, C): settles reachability before any search.
+    labels, _ = ndimage.label(passable, structure=_connectivity_structure(D, cfg.connectivity))
+    reach = labels == labels[tuple(s_loc)]
+    is_proxy = False
+    if safe[tuple(g_loc)]:
+        target = g_loc
+        if not reach[tuple(target)]:
+            return fail(PlanStatus.UNREACHABLE, "the goal cell is safe but not connected to the start "
+                        "inside the local region's safe set", subgoal=z_goal.copy(), region=region)
+    else:
+        is_proxy = True
+        pts = grid.index_to_world(np.indices(a_r.shape).reshape(D, -1).T + lo)
+        dist = np.linalg.norm(pts - z_goal, axis=1)
+        cand = safe.ravel() & (dist <= delta)
+        if cfg.proxy_reachable_only:
+            cand &= reach.ravel()
+        if not cand.any():
+            why = "reachable " if cfg.proxy_reachable_only else ""
+            return fail(PlanStatus.NO_PROXY, f"goal cell is unsafe (alpha={alpha[tuple(g_loc + lo)]:.3f} < "
+                        f"gamma={cfg.gamma}) and no {why}safe cell lies within delta={delta} m of it; "
+                        f"explore (look around, widen delta)", is_proxy=True, region=region)
+        ci = np.nonzero(cand)[0]
+        order = np.lexsort((ci, dist[ci], -a_r.ravel()[ci]))  # max alpha, then nearest, then index
+        target = np.array(np.unravel_index(ci[order[0]], a_r.shape))
+        if not reach[tuple(target)]:
+            return fail(PlanStatus.UNREACHABLE, "the proxy subgoal (argmax alpha in the ball) is not "
+                        "connected to the start inside the local region's safe set",
+                        subgoal=grid.index_to_world(target + lo), is_proxy=True, region=region)
+    mult = None
+    if cfg.risk_penalty > 0:
+        with np.errstate(divide="ignore"):
+            mult = 1.0 + cfg.risk_penalty * cfg.gamma / np.maximum(a_r, 1e-12)
+        mult = np.where(np.isfinite(mult), mult, 1.0)  # unsafe cells are never entered anyway
+    idx, cost, expansions, budget = astar(passable, s_loc, target, grid.spacing, cfg.connectivity,
+                                          multiplier=mult, max_expansions=cfg.max_expansions)
+    subgoal = grid.index_to_world(target + lo)
+    if idx is None:
+        if budget:
+            return fail(PlanStatus.BUDGET, f"A* stopped after {expansions} expansions "
+                        f"(PlanningConfig.max_expansions)", subgoal=subgoal, is_proxy=is_proxy,
+                        expansions=expansions, region=region)
+        return fail(PlanStatus.UNREACHABLE, "no path inside the local region's safe set",
+                    subgoal=subgoal, is_proxy=is_proxy, expansions=expansions, region=region)
+    path = grid.index_to_world(idx + lo)
+    status = PlanStatus.PROXY if is_proxy else PlanStatus.OK
+    reason = "path to the goal" if not is_proxy else (
+        f"goal unsafe (alpha={alpha[tuple(g_loc + lo)]:.3f} < gamma={cfg.gamma}); path to the proxy "
+        f"subgoal with alpha={a_r[tuple(target)]:.3f}")
+    return LocalPlan(status, path, subgoal, is_proxy, reason,
+                     waypoints=extract_waypoints(path, cfg.waypoint_spacing), cost=float(cost),
+                     expansions=expansions, region=region)
+
+
+def proxy_radius_for_retry(cfg: PlanningConfig, retry: int) -> float:
+    """δ for the `retry`-th exploration retry (0 = first try): δ · growth^retry, metres."""
+    return cfg.proxy_radius * cfg.proxy_radius_growth ** int(retry)
+
+
+# ------------------------------------------------------------------------------------------------
+# Forward mask
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class ForwardMask:
+    """Π_Z = ∪_k B(centers[k], radii[k]). centers [K, D] metres (D = 2: vertical cylinders over
+    x-y, the ground-planning case; D = 3: balls); radii [K] metres."""
+
+    centers: np.ndarray
+    radii: np.ndarray
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Whether points [N, 3] (or [N, D]) metres lie in the mask, [N] bool."""
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] < self.centers.shape[1]:
+            raise InputError(f"points must be [N, 3] metres, got {points.shape}")
+        p = points[:, : self.centers.shape[1]]
+        inside = np.zeros(len(p), dtype=bool)
+        for c, r in zip(self.centers, self.radii):
+            if r > 0:
+                inside |= np.einsum("ni,ni->n", p - c, p - c) <= r * r
+        return inside
+
+    def select(self, means: np.ndarray) -> np.ndarray:
+        """Indices [M] of the splat means [N, 3] inside the mask."""
+        return np.nonzero(self.contains(means))[0]
+
+
+def forward_mask(path: np.ndarray, alpha_at_path: np.ndarray, beta1: float, beta2: float) -> ForwardMask:
+    """r_mask(z_k) = β₁ exp(−β₂ α(z_k)) around each path point. path [K, D] metres,
+    alpha_at_path [K] metres (+inf → radius 0)."""
+    path = np.asarray(path, dtype=float)
+    a = np.asarray(alpha_at_path, dtype=float).reshape(-1)
+    if path.ndim != 2 or path.shape[1] not in (2, 3) or len(a) != len(path):
+        raise InputError(f"forward_mask needs path [K, 2|3] and alpha [K], got {path.shape} and {a.shape}")
+    if np.any(np.isnan(a)) or not np.all(np.isfinite(path)):
+        raise InputError("forward_mask got NaN in the path or its alpha values")
+    return ForwardMask(path.copy(), beta1 * np.exp(-beta2 * a))
