@@ -129,7 +129,15 @@ def start_meshcat(port: int = 0, *, quiet: bool = False):
     """
     from pydrake.geometry import Meshcat, MeshcatParams
 
-    meshcat = Meshcat(MeshcatParams(host="localhost", port=port))
+    try:
+        meshcat = Meshcat(MeshcatParams(host="localhost", port=port))
+    except RuntimeError as e:
+        if "DRAKE_ALLOW_NETWORK" in str(e):
+            raise RuntimeError(
+                f"{e}. Set DRAKE_ALLOW_NETWORK=meshcat to allow only the local Meshcat server "
+                "(package downloads stay off), or run without the live view."
+            ) from None
+        raise
     if not quiet:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     return meshcat
@@ -391,12 +399,18 @@ def _cells_to_points(grid: GridSpec, mask: np.ndarray, cap: int, seed: int, z: f
 
 
 def draw_observed(
-    meshcat, grid: GridSpec, free, occupied, *, cfg: VizConfig | None = None
+    meshcat, grid: GridSpec, free, occupied=None, *, cfg: VizConfig | None = None
 ) -> tuple[int, int]:
     """The observed-space grid: cells depth rays saw as free and as occupied, as points at cell
-    centres (unknown cells are not drawn). ``free``, ``occupied``: bool [grid.shape] (2-D grids
-    are drawn at ``cfg.safe_z``). Each set is capped at ``cfg.max_cells``. Returns (#free, #occ)."""
+    centres (unknown cells are not drawn). ``free``, ``occupied``: bool [grid.shape]; or pass
+    ``ObservedSpace.state`` (uint8 [grid.shape], observed.py's codes) alone as ``free``. 2-D grids
+    are drawn at ``cfg.safe_z``. Each set is capped at ``cfg.max_cells``. Returns (#free, #occ)."""
     cfg = cfg or VizConfig()
+    if occupied is None:
+        from drake_riskview.observed import FREE, OCCUPIED
+
+        state = np.asarray(free)
+        free, occupied = state == FREE, state == OCCUPIED
     free = np.asarray(free, dtype=bool)
     occupied = np.asarray(occupied, dtype=bool)
     for name, m in (("free", free), ("occupied", occupied)):
@@ -590,6 +604,9 @@ class RunRecorder:
         rec = RunRecorder(meshcat, camera=cam)
         rec.frame(t, X_WB=X_WB, X_WC=X_WC, paths={"local": path}, splats=gmap)
         rec.save_html("out/run.html")
+
+    Meshcat has one recording per instance: a ``MeshcatVisualizer`` recording on the same Meshcat
+    adds its /drake transforms to the same animation, which is what a run export wants.
     """
 
     def __init__(self, meshcat, *, camera: PinholeCamera | None = None, cfg: VizConfig | None = None):

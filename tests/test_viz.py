@@ -102,6 +102,9 @@ def test_static_html_contains_each_drawn_object(meshcat, tmp_path, rng):
     occ = np.zeros(grid3.shape, bool)
     occ[7, :, 1] = True
     assert viz.draw_observed(meshcat, grid3, free, occ, cfg=cfg) == (27, 9)
+    observed = pytest.importorskip("drake_riskview.observed")
+    state = np.where(occ, observed.OCCUPIED, np.where(free, observed.FREE, observed.UNKNOWN))
+    assert viz.draw_observed(meshcat, grid3, state, cfg=cfg) == (27, 9)
 
     shortest = np.array([[-1.5, -1.5], [0.0, -1.5], [1.5, 1.5]])
     executed = np.array([[-1.5, -1.5, 0.1], [-1.5, 1.5, 0.1], [1.5, 1.5, 0.1]])
@@ -282,6 +285,12 @@ def test_big_grid_is_strided(meshcat, tmp_path):
     cfg = viz.VizConfig(max_cells=5000)
     n = viz.draw_risk_field(meshcat, grid, np.ones(grid.shape), cfg=cfg)
     assert n <= cfg.max_cells
+
+
+def test_meshcat_refused_by_env_names_the_fix(monkeypatch):
+    monkeypatch.setenv("DRAKE_ALLOW_NETWORK", "none")
+    with pytest.raises(RuntimeError, match="DRAKE_ALLOW_NETWORK=meshcat"):
+        viz.start_meshcat(quiet=True)
 
 
 def test_bad_inputs_raise(meshcat):
