@@ -11,6 +11,7 @@ No Drake imports.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,23 +98,26 @@ def _layer_2d(grid: GridSpec, values, z, reduce, what: str) -> tuple[GridSpec, n
     return grid.project_2d(), reduce(values[:, :, ks], axis=2)
 
 
-def _new_figure(cfg: FigureConfig):
-    import matplotlib
+def new_figure(cfg: FigureConfig | None = None):
+    """A matplotlib Figure of the configured size, outside pyplot (no backend or global state,
+    so it works headless and does not disturb a notebook's inline plots)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    cfg = cfg or FigureConfig()
+    return Figure(figsize=(cfg.width, cfg.height), dpi=cfg.dpi)
 
-    return plt.figure(figsize=(cfg.width, cfg.height), dpi=cfg.dpi)
+
+_new_figure = new_figure  # old private name (topdown.py imports it)
 
 
 def save_figure(fig, path: str | os.PathLike) -> Path:
-    """Write a figure atomically and close it; returns the path."""
-    import matplotlib.pyplot as plt
-
+    """Write a figure atomically (format from the suffix; png when there is none), close it if
+    pyplot manages it, and return the path."""
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=fig.dpi, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close(fig)
     return path
 
 
@@ -175,7 +179,7 @@ def topdown_figure(
     """The paper-style top-down map: occupancy, reference / shortest (red) / executed (green)
     paths, proxy subgoals, start and goal. Writes ``out``; returns its path."""
     cfg = cfg or FigureConfig()
-    fig = _new_figure(cfg)
+    fig = new_figure(cfg)
     ax = fig.add_subplot(1, 1, 1)
     plot_occupancy(ax, grid, occupied, known=known, z=z, cfg=cfg)
     paths = dict(paths or {})
@@ -221,7 +225,7 @@ def risk_figure(
 ) -> Path:
     """Risk heat map with a colour bar (metres), the γ contour and optional paths."""
     cfg = cfg or FigureConfig()
-    fig = _new_figure(cfg)
+    fig = new_figure(cfg)
     ax = fig.add_subplot(1, 1, 1)
     im = plot_risk(ax, grid, alpha, gamma=gamma, z=z, cfg=cfg)
     fig.colorbar(im, ax=ax, label="α [m] (low = risky)")
@@ -256,7 +260,7 @@ def eig_figure(
         raise InputError(f"optimized and nominal EIG must be [K] of equal length, got {o.shape} and {n.shape}")
     if not (np.all(np.isfinite(o)) and np.all(np.isfinite(n))):
         raise InputError("EIG values must be finite")
-    fig = _new_figure(cfg)
+    fig = new_figure(cfg)
     ax = fig.add_subplot(1, 1, 1)
     k = np.arange(len(o))
     w = 0.4
