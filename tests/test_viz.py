@@ -389,3 +389,24 @@ def test_chromium_screenshot_shows_path_colours(meshcat, tmp_path):
     assert green.sum() > 50, f"no green executed path in the screenshot ({green.sum()} green pixels)"
     cols = np.arange(img.shape[1])[None, :].repeat(img.shape[0], 0)
     assert cols[red].mean() < img.shape[1] / 2 < cols[green].mean(), "paths on the wrong sides"
+
+
+def test_draw_all_draws_what_is_given(meshcat, tmp_path, rng):
+    grid = GridSpec((0.0, 0.0), 0.5, (4, 4))
+    cam = PinholeCamera.from_fov(16, 12, 1.0)
+    viz.draw_all(
+        meshcat, splats=rng.uniform(0, 1, (20, 3)), grid=grid, risk=np.ones(grid.shape), gamma=0.5,
+        paths={"executed": np.array([[0, 0], [1, 1]])}, subgoal=[1.0, 1.0], is_proxy=False,
+        mask=(np.zeros((1, 3)), [0.2]), selected=rng.uniform(0, 1, (3, 3)),
+        frusta=[("v0", np.eye(4))], camera=cam,
+    )
+    objs = objects(export(meshcat, tmp_path)[1])
+    for p in ["/riskview/splats/points", "/riskview/risk/heat", "/riskview/paths/executed/line",
+              "/riskview/subgoal/ball", "/riskview/mask/0", "/riskview/selected/points",
+              "/riskview/frusta/v0/edges"]:
+        assert p in objs
+    assert "/riskview/risk/unsafe" not in objs  # α = 1 >= γ everywhere
+    goal = objs["/riskview/subgoal/ball"]["materials"][0]["color"]
+    np.testing.assert_allclose(unpack_color(goal), viz.VizConfig().goal_rgba[:3], atol=1 / 255)
+    with pytest.raises(InputError, match="camera"):
+        viz.draw_all(meshcat, frusta=[("v1", np.eye(4))])
