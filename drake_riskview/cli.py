@@ -1,0 +1,188 @@
+"""``drake-riskview``: the command-line tool.
+
+``drake-riskview run [--scenario FILE] [--out DIR]`` — the main job. Until the closed loop lands it
+drives the robot along the scenario's reference path (straight segments, fixed step
+``robot.speed × loop.capture_period``, heading along each segment), renders RGB-D at every step,
+and writes into the output folder (printed at the end):
+
+  status.json         running / done / interrupted / failed (+ error), always present
+  scenario.yaml       the scenario as run
+  frames/rgb_NNNN.png, frames/depth_NNNN.png   a few frames (depth: uint16 millimetres, 0 invalid)
+  topdown.png         ground-truth occupancy, reference path, ground-truth shortest path, driven path
+  metrics.json        shortest_path_length_m, reference_length_m, render time per frame, wall time
+
+Every file is written atomically, and status.json is rewritten on success, Ctrl-C and failure, so
+the folder is always consistent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drake_riskview.atomic import atomic_path, write_json, write_text
+from drake_riskview.errors import RiskviewError
+
+
+def reference_poses(waypoints, step: float, start_yaw: float) -> np.ndarray:
+    """Base poses [K, 3] (x, y, yaw; metres, radians) every `step` metres along the straight
+    segments between `waypoints` [M, 2|3], heading along each segment (the first pose uses
+    `start_yaw`); waypoints themselves are included."""
+    w = np.asarray(waypoints, dtype=float)[:, :2]
+    if step <= 0:
+        raise ValueError(f"step must be positive metres, got {step}")
+    poses = [(w[0, 0], w[0, 1], start_yaw)]
+    for a, b in zip(w[:-1], w[1:]):
+        d = b - a
+        length = float(np.hypot(*d))
+        if length < 1e-9:
+            continue
+        yaw = math.atan2(d[1], d[0])
+        n = max(1, math.ceil(length / step))
+        for k in range(1, n + 1):
+            p = a + d * (k / n)
+            poses.append((p[0], p[1], yaw))
+    return np.asarray(poses)
+
+
+def _save_png(path: Path, array: np.ndarray) -> None:
+    from PIL import Image
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(array).save(tmp, format="PNG")
+
+
+def depth_to_png16(depth: np.ndarray) -> np.ndarray:
+    """Depth [H, W] metres -> uint16 millimetres; invalid (0, inf, NaN) -> 0."""
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
+    return np.clip(np.rint(d * 1000.0), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+
+
+def run_drive(scenario, out_dir: Path, *, frames: int = 4, progress: bool = True) -> dict:
+    """The pre-loop main job on `scenario` (see the module docstring); returns the metrics."""
+    from tqdm import tqdm
+
+    from drake_riskview.config import dump_scenario
+    from drake_riskview.groundtruth import GroundTruth, polyline_length, scenario_ground_truth
+    from drake_riskview.robot import RgbdRig
+    from drake_riskview.topdown import save_topdown
+
+    t_start = time.perf_counter()
+    write_text(out_dir / "scenario.yaml", dump_scenario(scenario))
+    t0 = time.perf_counter()
+    rig = RgbdRig(scenario)
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    gt = GroundTruth.from_geometry(rig.geometry())
+    sgt = scenario_ground_truth(scenario, gt)
+    t_gt = time.perf_counter() - t0
+
+    step = scenario.robot.speed * scenario.loop.capture_period
+    poses = reference_poses(scenario.reference_waypoints, step, scenario.start_yaw)
+    keep = set(np.linspace(0, len(poses) - 1, min(frames, len(poses))).round().astype(int).tolist())
+    render_times, valid = [], []
+    for k, (x, y, yaw) in enumerate(tqdm(poses, desc=f"drive {scenario.name}", unit="frame",
+                                          disable=not progress, file=sys.stderr)):
+        t0 = time.perf_counter()
+        rgb, depth, _ = rig.render(x, y, yaw)
+        render_times.append(time.perf_counter() - t0)
+        valid.append(float(np.mean(np.isfinite(depth) & (depth > 0))))
+        if k in keep:
+            _save_png(out_dir / "frames" / f"rgb_{k:04d}.png", rgb)
+            _save_png(out_dir / "frames" / f"depth_{k:04d}.png", depth_to_png16(depth))
+
+    ref = np.asarray(scenario.reference_waypoints, float)[:, :2]
+    save_topdown(
+        out_dir / "topdown.png", grid=sgt.grid, occupied=sgt.occupied,
+        paths={"reference": ref, "shortest": sgt.shortest.path, "driven": poses[:, :2]},
+        colors={"driven": (0.0, 0.6, 0.9, 1.0)}, start_goal=(ref[0], ref[-1]),
+        title=f"{scenario.name}: ground truth (robot radius {scenario.robot.radius:g} m)",
+    )
+    clearance = gt.body_clearance(poses[:, :2], scenario.robot.body_z_min, scenario.robot.body_z_max,
+                                  scenario.scene.gt_height_step)
+    rt = np.asarray(render_times)
+    metrics = {
+        "scenario": scenario.name,
+        "mode": "drive_reference (pre-loop)",
+        "shortest_path_length_m": sgt.shortest.length,
+        "reference_length_m": polyline_length(ref),
+        "driven_length_m": polyline_length(poses[:, :2]),
+        "driven_min_clearance_m": float(clearance.min()),
+        "frames_rendered": int(len(poses)),
+        "frames_saved": sorted(keep),
+        "image_size": [scenario.camera.width, scenario.camera.height],
+        "render_time_per_frame_s": float(rt.mean()),
+        "render_time_per_frame_median_s": float(np.median(rt)),
+        "valid_depth_fraction_mean": float(np.mean(valid)),
+        "build_time_s": t_build,
+        "ground_truth_time_s": t_gt,
+        "grid_shape": list(sgt.grid.shape),
+        "grid_spacing_m": sgt.grid.spacing,
+        "wall_time_s": time.perf_counter() - t_start,
+    }
+    write_json(out_dir / "metrics.json", metrics)
+    return metrics
+
+
+def _status(out_dir: Path, status: str, **extra) -> None:
+    write_json(out_dir / "status.json", {"status": status, "time": time.time(), **extra})
+
+
+def cmd_run(args) -> int:
+    from drake_riskview.config import DEFAULT_SCENARIO, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    except RiskviewError as e:
+        print(f"drake-riskview: {e}", file=sys.stderr)
+        return 2
+    out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _status(out_dir, "running", scenario=scenario.name)
+    t0 = time.perf_counter()
+    try:
+        metrics = run_drive(scenario, out_dir, frames=args.frames, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        _status(out_dir, "interrupted", wall_time_s=time.perf_counter() - t0)
+        print(f"interrupted; partial outputs in {out_dir}", file=sys.stderr)
+        return 130
+    except RiskviewError as e:
+        _status(out_dir, "failed", error=str(e), wall_time_s=time.perf_counter() - t0)
+        print(f"drake-riskview: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:
+        _status(out_dir, "failed", error=f"{type(e).__name__}: {e}", wall_time_s=time.perf_counter() - t0)
+        raise
+    _status(out_dir, "done", wall_time_s=metrics["wall_time_s"])
+    print(f"shortest path {metrics['shortest_path_length_m']:.2f} m, reference "
+          f"{metrics['reference_length_m']:.2f} m, {metrics['frames_rendered']} frames at "
+          f"{1000 * metrics['render_time_per_frame_s']:.1f} ms/frame, wall {metrics['wall_time_s']:.1f} s",
+          file=sys.stderr)
+    print(out_dir.resolve())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="drake-riskview", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the main job on a scenario and write its outputs")
+    r.add_argument("--scenario", help="scenario YAML (default: models/scenarios/default_apartment.yaml)")
+    r.add_argument("--out", help="output folder (default: runs/<scenario name>)")
+    r.add_argument("--frames", type=int, default=4, help="number of RGB/depth frames to save")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
