@@ -125,6 +125,7 @@ def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, knn_start: int = 16, chunk: 
     p_WQ = np.asarray(p_WQ, dtype=float)
     M, n = len(p_WQ), len(splats)
     best = np.full(M, np.inf)
+    arg = np.zeros(M, dtype=np.int64)
     if n == 0 or M == 0:
         return best
     kS = splats.k * splats.S
@@ -140,15 +141,22 @@ def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, knn_start: int = 16, chunk: 
                                      workers=workers)
             if K == 1:
                 D, I = D[:, None], I[:, None]
-            b = splats.avar_from_lifted(q, I, D).min(axis=1)
+            w = splats.avar_from_lifted(q, I, D)
+            j = w.argmin(axis=1)
+            b = w[np.arange(len(q)), j]
             if K >= n:
-                best[sel] = b
+                best[sel], arg[sel] = b, I[np.arange(len(q)), j]
                 continue
             done = b <= D[:, -1] - kS
             best[sel[done]] = b[done]
+            arg[sel[done]] = I[np.nonzero(done)[0], j[done]]
             left.append(sel[~done])
         todo = np.concatenate(left) if left else np.zeros(0, dtype=int)
         K = min(4 * K, n)
+    # Final values straight from the minimisers' means (not the lifted distances), so that they do
+    # not depend on the lifting (S) and a local update reproduces a full recomputation bit for bit.
+    for s in range(0, M, int(chunk)):
+        best[s : s + chunk] = splats.avar_pairs(p_WQ[s : s + chunk], arg[s : s + chunk, None])[:, 0]
     return best
 
 

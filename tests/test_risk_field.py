@@ -1,0 +1,144 @@
+"""Risk field: the KD-bounded exact search equals a brute-force min over all splats."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drake_riskview.avar import avar_point_splats
+from drake_riskview.config import RiskConfig
+from drake_riskview.errors import InputError
+from drake_riskview.grid import GridSpec
+from drake_riskview.risk_field import RiskField, SplatSet, alpha_bruteforce, ground_grid, min_avar
+
+BODY = (0.1, 1.2)
+
+
+def random_map(rng, n, *, clustered=True):
+    """Splats on a few planes (walls) plus loose ones, σ 2-10 cm, mixed opacity, random quats."""
+    if clustered:
+        means = rng.uniform([0, 0, 0], [4, 3, 1.5], size=(n, 3))
+        wall = rng.integers(0, 3, n)
+        means[wall == 0, 0] = 0.5
+        means[wall == 1, 1] = 2.5 + rng.normal(0, 0.01, (wall == 1).sum())
+    else:
+        means = rng.uniform([0, 0, 0], [4, 3, 1.5], size=(n, 3))
+    scales = rng.uniform(0.02, 0.1, size=(n, 3))
+    quats = rng.normal(size=(n, 4))
+    opac = rng.uniform(0.0, 1.0, size=n)
+    return means, scales, opac, quats
+
+
+def dense_reference(points, means, scales, opac, quats, cfg, ground):
+    keep = opac >= cfg.min_opacity
+    if ground:
+        keep &= means[:, 2] >= cfg.ground_ignore_below
+    return avar_point_splats(points, means[keep], scales[keep], cfg.epsilon, quats=quats[keep],
+                             anisotropic=cfg.anisotropic).min(axis=1)
+
+
+@pytest.mark.parametrize("anisotropic", [False, True])
+@pytest.mark.parametrize("mode", ["aerial", "ground"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fast_field_equals_bruteforce(mode, anisotropic, seed):
+    rng = np.random.default_rng(seed)
+    means, scales, opac, quats = random_map(rng, 1500, clustered=seed == 0)
+    cfg = RiskConfig(mode=mode, anisotropic=anisotropic, epsilon=[0.05, 0.1][seed], grid_spacing=0.2,
+                     knn_start=2)  # a tiny start K exercises the growing-K refinement
+    if mode == "aerial":
+        grid = GridSpec.from_bounds([-0.2, -0.2, 0.0], [4.2, 3.2, 1.5], 0.2)
+        rf = RiskField(grid, cfg)
+    else:
+        grid = ground_grid([-0.2, -0.2], [4.2, 3.2], cfg, BODY)
+        rf = RiskField(grid, cfg, body_z=BODY)
+    values = rf.compute(means, scales, opac, quats if anisotropic else None)
+    q = None if not anisotropic else quats
+    ref3 = dense_reference(rf.grid3.points(), means, scales, opac,
+                           q if q is not None else np.tile([1.0, 0, 0, 0], (len(means), 1)), cfg,
+                           mode == "ground").reshape(rf.grid3.shape)
+    assert np.abs(rf.alpha3 - ref3).max() < 1e-9
+    ref = ref3.min(axis=2) if mode == "ground" else ref3
+    assert values.shape == rf.planning_grid.shape == ref.shape
+    assert np.abs(values - ref).max() < 1e-9
+    # The chunked brute-force helper agrees too.
+    pts = rf.grid3.points()[::37]
+    bf = alpha_bruteforce(pts, means, scales, opac, cfg, quats=q, ground=mode == "ground")
+    assert np.abs(bf - rf.alpha3.reshape(-1)[::37]).max() < 1e-9
+
+
+def test_opacity_threshold_and_floor_are_ignored():
+    cfg = RiskConfig(mode="ground", min_opacity=0.5, ground_ignore_below=0.05)
+    grid = ground_grid([0, 0], [1, 1], cfg, BODY)
+    rf = RiskField(grid, cfg, body_z=BODY)
+    means = np.array([[0.5, 0.5, 0.6], [0.2, 0.2, 0.01], [0.9, 0.9, 0.6]])
+    scales = np.full((3, 1), 0.05)
+    vals = rf.compute(means, scales, np.array([0.1, 1.0, 1.0]))  # 1st: faint; 2nd: the floor
+    only = rf.compute(means[2:], scales[2:], np.ones(1))
+    assert np.array_equal(vals, only)
+
+
+def test_empty_map_is_inf_and_nan_is_rejected():
+    cfg = RiskConfig(mode="aerial")
+    grid = GridSpec((0.0, 0.0, 0.0), 0.5, (3, 3, 3))
+    rf = RiskField(grid, cfg)
+    assert np.all(np.isinf(rf.compute(np.zeros((0, 3)), np.zeros((0, 1)), np.zeros(0))))
+    with pytest.raises(InputError, match="NaN"):
+        rf.compute(np.array([[0.0, np.nan, 0.0]]), np.ones((1, 1)), np.ones(1))
+    with pytest.raises(InputError, match="scales"):
+        rf.compute(np.zeros((2, 3)), np.ones((3, 1)), np.ones(2))
+    with pytest.raises(InputError, match="epsilon"):
+        RiskField(grid, dataclasses.replace(cfg, epsilon=1.0))
+    with pytest.raises(InputError, match="body"):
+        RiskField(grid, RiskConfig(mode="ground"))
+
+
+@pytest.mark.parametrize("anisotropic", [False, True])
+def test_local_update_equals_full_recompute(anisotropic):
+    rng = np.random.default_rng(3)
+    means, scales, opac, quats = random_map(rng, 2000)
+    cfg = RiskConfig(mode="aerial", anisotropic=anisotropic, grid_spacing=0.15)
+    grid = GridSpec.from_bounds([-0.2, -0.2, 0.0], [4.2, 3.2, 1.5], 0.15)
+    rf = RiskField(grid, cfg)
+    rf.compute(means, scales, opac, quats)
+    # Change the map inside a box: remove some splats there, move others, add new large ones.
+    lo, hi = np.array([1.0, 1.0, 0.2]), np.array([2.0, 1.8, 1.0])
+    inbox = np.all((means >= lo) & (means <= hi), axis=1)
+    idx = np.nonzero(inbox)[0]
+    keep = np.ones(len(means), dtype=bool)
+    keep[idx[::2]] = False
+    m2, s2, o2, q2 = means.copy(), scales.copy(), opac.copy(), quats.copy()
+    m2[idx[1::2]] = rng.uniform(lo, hi, size=(len(idx[1::2]), 3))
+    m2, s2, o2, q2 = m2[keep], s2[keep], o2[keep], q2[keep]
+    new = rng.uniform(lo, hi, size=(30, 3))
+    m2 = np.concatenate([m2, new])
+    s2 = np.concatenate([s2, np.full((30, 3), 0.15)])  # larger than any old σ: S grows
+    o2 = np.concatenate([o2, np.ones(30)])
+    q2 = np.concatenate([q2, rng.normal(size=(30, 4))])
+    n_redo = rf.update_region(lo, hi, m2, s2, o2, q2)
+    full = RiskField(grid, cfg)
+    full.compute(m2, s2, o2, q2)
+    assert 0 < n_redo < grid.size
+    assert np.array_equal(rf.alpha3, full.alpha3)
+
+
+def test_min_avar_growing_k_is_exact_on_adversarial_sigmas():
+    """One huge splat far away beats many small near ones: the bound must not stop early."""
+    rng = np.random.default_rng(5)
+    near = rng.normal([0, 0, 0], 0.05, size=(500, 3)) + [1.0, 0, 0]
+    means = np.concatenate([near, [[1.6, 0.0, 0.0]]])
+    scales = np.concatenate([np.full((500, 1), 0.01), [[0.5]]])
+    cfg = RiskConfig(mode="aerial", knn_start=1)
+    sp = SplatSet(means, scales, np.ones(len(means)), None, cfg, ground=False)
+    pts = rng.uniform(-1, 3, size=(400, 3))
+    got = min_avar(pts, sp, knn_start=1)
+    ref = avar_point_splats(pts, means, scales, cfg.epsilon).min(axis=1)
+    assert np.abs(got - ref).max() < 1e-9
+
+
+def test_at_lookup_nearest_vertex_and_outside():
+    cfg = RiskConfig(mode="ground")
+    grid = ground_grid([0, 0], [2, 2], cfg, BODY)
+    rf = RiskField(grid, cfg, body_z=BODY)
+    rf.compute(np.array([[1.0, 1.0, 0.5]]), np.full((1, 1), 0.05), np.ones(1))
+    v = rf.at(np.array([[0.52, 1.0], [5.0, 5.0]]))
+    assert v[0] == pytest.approx(0.5 - 0.05 * 2.0627, abs=1e-3) and v[1] == -np.inf
