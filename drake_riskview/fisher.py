@@ -119,11 +119,11 @@ def fisher_diagonal(
             (gp,) = torch.autograd.grad(
                 (rgb, depth), cap.feats, grad_outputs=_grad_outputs(rgb, depth, ch),
                 retain_graph=True, create_graph=create_graph,
-            )  # [M, FEAT_DIM]: pixel gradient of channel ch w.r.t. each pair's features
-            acc["opacities"] = acc["opacities"].index_add(0, sid, weight * gp[:, FEAT_OPACITY] ** 2)
+            )  # [FEAT_DIM, M]: pixel gradient of channel ch w.r.t. each pair's features
+            acc["opacities"] = acc["opacities"].index_add(0, sid, weight * gp[FEAT_OPACITY].T ** 2)
             if "colors" in keys and ch < 3:
-                acc["colors"] = acc["colors"].index_add(0, sid, weight * gp[:, FEAT_COLOR] ** 2)
-            g_geo = gp[:, _GEO_COLS]
+                acc["colors"] = acc["colors"].index_add(0, sid, weight * gp[FEAT_COLOR].T ** 2)
+            g_geo = gp[_GEO_COLS].T  # [M, 6]
             for c0 in range(0, M, _CHUNK):
                 s = slice(c0, min(M, c0 + _CHUNK))
                 g_theta = torch.einsum("ma,mak->mk", g_geo[s], jac.index_select(0, sid[s]))

@@ -65,7 +65,7 @@ class PairCapture:
     detach: bool = True
     pix: torch.Tensor | None = None  # [M] long, flat pixel index v·W + u
     sid: torch.Tensor | None = None  # [M] long, row in the Projected arrays
-    feats: torch.Tensor | None = None  # [M, FEAT_DIM] per-pair features (layout: FEAT_* slices)
+    feats: torch.Tensor | None = None  # [FEAT_DIM, M] per-pair features (rows: FEAT_* slices)
 
 
 def _check_inputs(means, scales, quats, opacities, colors, X_WC) -> None:
@@ -199,32 +199,63 @@ def _enumerate_pairs(
     return pix.long(), sid[order]
 
 
+def _gather_rows(src: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """[K, n] -> [K, M] = src[:, idx], one contiguous 1-D index_select per row (far faster on the
+    CPU than a 2-D gather of strided columns)."""
+    return torch.stack([r.index_select(0, idx) for r in src.unbind(0)], 0)
+
+
+def _scatter_rows(vals: torch.Tensor, idx: torch.Tensor, n: int) -> torch.Tensor:
+    """[K, M] -> [K, n] sums of vals over equal idx, one 1-D scatter_add per row."""
+    return torch.stack([vals.new_zeros(n).scatter_add(0, idx, r) for r in vals.unbind(0)], 0)
+
+
+class _GatherRows(torch.autograd.Function):
+    """Differentiable `_gather_rows` whose backward is `_scatter_rows` (itself differentiable)."""
+
+    @staticmethod
+    def forward(ctx, src, idx):
+        ctx.save_for_backward(idx)
+        ctx.n = src.shape[1]
+        return _gather_rows(src, idx)
+
+    @staticmethod
+    def backward(ctx, g):
+        (idx,) = ctx.saved_tensors
+        return _scatter_rows(g, idx, ctx.n), None
+
+
 def _pixel_grid(H: int, W: int, dtype, device) -> torch.Tensor:
-    """[H·W, 2] (u, v) pixel-centre coordinates in flat order."""
+    """[2, H·W] (u, v) pixel-centre coordinates in flat order."""
     v, u = torch.meshgrid(
         torch.arange(H, dtype=dtype, device=device), torch.arange(W, dtype=dtype, device=device),
         indexing="ij",
     )
-    return torch.stack([u.reshape(-1), v.reshape(-1)], -1)
+    return torch.stack([u.reshape(-1), v.reshape(-1)], 0)
 
 
 def splat_features(proj: Projected, opacities: torch.Tensor, colors: torch.Tensor) -> torch.Tensor:
-    """[n, FEAT_DIM] rows (mean2d, conic, opacity, colour, depth) in proj order."""
-    return torch.cat([proj.mean2d, proj.conic, opacities[:, None], colors, proj.depth[:, None]], 1)
+    """[FEAT_DIM, n] feature-major rows (mean2d, conic, opacity, colour, depth) in proj order.
+
+    Feature-major so that each per-pair feature row is contiguous (strided columns made the
+    elementwise work several times slower)."""
+    return torch.cat([proj.mean2d.T, proj.conic.T, opacities[None], colors.T, proj.depth[None]], 0)
 
 
 def _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha):
-    """Per-pair (alpha [M], raw o·g [M], g [M], d [M, 2], live [M] bool): α = min(max_alpha, o g),
+    """Per pair (alpha [M], g [M], dx [M], dy [M], live [M] bool): α = min(max_alpha, o g),
     g = exp(−½ dᵀΣ⁻¹d), zero where the contract's rules reject the pair; `live` marks pairs whose
     α has a gradient (valid and not clamped)."""
-    d = uv - feats[:, FEAT_MEAN2D]
-    maha = _maha(d, feats[:, FEAT_CONIC])
+    dx = uv[0] - feats[0]
+    dy = uv[1] - feats[1]
+    maha = feats[2] * dx * dx + 2.0 * feats[3] * dx * dy + feats[4] * dy * dy
     g = torch.exp(-0.5 * maha)
-    raw = feats[:, 5] * g
-    valid = (maha <= sigma_extent**2) & (torch.clamp(raw, max=max_alpha) >= min_alpha)
-    alpha = torch.where(valid, torch.clamp(raw, max=max_alpha), torch.zeros_like(raw))
+    raw = feats[5] * g
+    alpha = torch.clamp(raw, max=max_alpha)
+    valid = (maha <= sigma_extent**2) & (alpha >= min_alpha)
+    alpha = torch.where(valid, alpha, torch.zeros_like(raw))
     live = valid & (raw <= max_alpha)
-    return alpha, g, d, live
+    return alpha, g, dx, dy, live
 
 
 def _transmittance(alpha, seg_first):
@@ -232,56 +263,50 @@ def _transmittance(alpha, seg_first):
     accumulated in float64 (pairs of all pixels share one cumsum)."""
     log1m = torch.log1p(-alpha).to(torch.float64)
     excl = torch.cumsum(log1m, 0) - log1m
-    return torch.exp(excl - excl[seg_first]).to(alpha.dtype)
+    return torch.exp(excl - excl.index_select(0, seg_first)).to(alpha.dtype)
 
 
 class _RasterizePairs(torch.autograd.Function):
-    """feats [M, FEAT_DIM] of pixel-sorted pairs -> out [P, 5] (Σ w c, Σ w z, Σ w), with a
+    """feats [FEAT_DIM, M] of pixel-sorted pairs -> out [5, P] (Σ w c, Σ w z, Σ w), with a
     closed-form backward. The backward is written in differentiable torch ops on the saved
     inputs, so it can itself be differentiated (create_graph=True, used by fisher.py)."""
 
     @staticmethod
     def forward(ctx, feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha):
-        alpha, _, _, _ = _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha)
+        alpha, _, _, _, _ = _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha)
         w = alpha * _transmittance(alpha, seg_first)
-        vals = torch.cat([feats[:, FEAT_COLOR], feats[:, FEAT_DEPTH], torch.ones_like(w)[:, None]], 1)
-        out = torch.zeros(P, 5, dtype=feats.dtype, device=feats.device)
-        out.index_add_(0, pix, w[:, None] * vals)
+        vals = torch.cat([feats[FEAT_COLOR], feats[FEAT_DEPTH], torch.ones_like(w)[None]], 0) * w
+        out = _scatter_rows(vals, pix, P)
         ctx.save_for_backward(feats, uv, pix, seg_first, seg_last)
         ctx.rules = (sigma_extent, min_alpha, max_alpha)
         return out
 
     @staticmethod
-    def backward(ctx, g_out):  # g_out [P, 5]
+    def backward(ctx, g_out):  # g_out [5, P]
         feats, uv, pix, seg_first, seg_last = ctx.saved_tensors
-        alpha, g, d, live = _pair_alpha(feats, uv, *ctx.rules)
+        alpha, g, dx, dy, live = _pair_alpha(feats, uv, *ctx.rules)
         T = _transmittance(alpha, seg_first)
         w = alpha * T
-        G = g_out.index_select(0, pix)  # [M, 5]
-        vals = torch.cat([feats[:, FEAT_COLOR], feats[:, FEAT_DEPTH]], 1)
-        f = (vals * G[:, :4]).sum(1) + G[:, 4]  # ∂L/∂w per pair
+        G = _gather_rows(g_out, pix)  # [5, M]
+        f = (feats[6:10] * G[:4]).sum(0) + G[4]  # ∂L/∂w per pair
         # Σ over later pairs of the same pixel of w f (float64 cumsum, differenced per segment).
         cwf = torch.cumsum((w * f).to(torch.float64), 0)
-        after = (cwf[seg_last] - cwf).to(feats.dtype)
-        g_alpha = T * f - after / (1.0 - alpha)
-        g_a = torch.where(live, g_alpha * alpha, torch.zeros_like(alpha))  # ∂L/∂(log α) on live pairs
+        after = (cwf.index_select(0, seg_last) - cwf).to(feats.dtype)
+        g_alpha = torch.where(live, T * f - after / (1.0 - alpha), torch.zeros_like(alpha))
         # α = o g, g = exp(−½ maha), maha = A dx² + 2B dx dy + C dy², d = uv − mean2d.
-        conic = feats[:, FEAT_CONIC]
-        dx, dy = d[:, 0], d[:, 1]
-        g_maha = -0.5 * g_a
-        gA, gB, gC = g_maha * dx * dx, g_maha * 2.0 * dx * dy, g_maha * dy * dy
-        g_mx = -g_maha * 2.0 * (conic[:, 0] * dx + conic[:, 1] * dy)
-        g_my = -g_maha * 2.0 * (conic[:, 1] * dx + conic[:, 2] * dy)
-        g_o = torch.where(live, g_alpha * g, torch.zeros_like(g))
-        g_vals = w[:, None] * G[:, :4]
-        g_feats = torch.stack([g_mx, g_my, gA, gB, gC, g_o], 1)
-        g_feats = torch.cat([g_feats, g_vals], 1)
+        g_maha = -0.5 * g_alpha * alpha
+        t = g_maha * dx
+        gA, gB, gC = t * dx, 2.0 * t * dy, g_maha * dy * dy
+        g_mx = -2.0 * g_maha * (feats[2] * dx + feats[3] * dy)
+        g_my = -2.0 * g_maha * (feats[3] * dx + feats[4] * dy)
+        g_o = g_alpha * g
+        g_feats = torch.cat([torch.stack([g_mx, g_my, gA, gB, gC, g_o], 0), w * G[:4]], 0)
         return g_feats, None, None, None, None, None, None, None, None
 
 
 def composite_pairs(
     pix: torch.Tensor,  # [M] long, sorted, flat pixel index
-    feats: torch.Tensor,  # [M, FEAT_DIM] per-pair splat features
+    feats: torch.Tensor,  # [FEAT_DIM, M] per-pair splat features
     camera: PinholeCamera,
     *,
     background: torch.Tensor,  # [3]
@@ -294,15 +319,15 @@ def composite_pairs(
     Pairs failing the contract's rules get α = 0 (they then change nothing)."""
     H, W = camera.height, camera.width
     P = H * W
-    uv = _pixel_grid(H, W, feats.dtype, feats.device).index_select(0, pix)
+    uv = _gather_rows(_pixel_grid(H, W, feats.dtype, feats.device), pix)
     counts = torch.bincount(pix, minlength=P)
     ends = torch.cumsum(counts, 0)
     seg_first = (ends - counts).index_select(0, pix)
     seg_last = (ends - 1).index_select(0, pix)
     out = _RasterizePairs.apply(feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha)
-    acc = out[:, 4]
-    rgb = out[:, :3] + (1.0 - acc)[:, None] * background
-    return rgb, out[:, 3], acc
+    acc = out[4]
+    rgb = out[:3].T + (1.0 - acc)[:, None] * background
+    return rgb, out[3], acc
 
 
 def rasterize_projected(
@@ -322,7 +347,7 @@ def rasterize_projected(
         proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(), opacities.detach(),
         camera.height, camera.width, sigma_extent, min_alpha, max_alpha,
     )
-    feats = splat_features(proj, opacities, colors).index_select(0, sid)  # [M, FEAT_DIM]
+    feats = _GatherRows.apply(splat_features(proj, opacities, colors), sid)  # [FEAT_DIM, M]
     if capture is not None:
         if capture.detach:
             feats = feats.detach().requires_grad_(True)
