@@ -186,7 +186,7 @@ def test_local_planner_explores_then_reports_unreachable():
 
     dut, ctx, loop, planning = _planner(plan_fn)
     dut.GetInputPort("pose").FixValue(ctx, [0.0, 0.0, 0.0])
-    dut.GetInputPort("risk").FixValue(ctx, _snapshot(1))
+    dut.GetInputPort("risk").FixValue(ctx, _snapshot(0))  # nothing safe: no frontier either
     dut.GetInputPort("progress").FixValue(ctx, Progress())
     dut.ExecuteForcedEvents(ctx)
     for _ in range(10):

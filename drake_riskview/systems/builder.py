@@ -133,6 +133,7 @@ def build_loop_diagram(scenario: Scenario, cores: LoopCores, *, meshcat=None, dr
     C(robot.X_WC_output, mapper.GetInputPort("X_WC"))
     C(controller.GetOutputPort("capture_request"), mapper.GetInputPort("capture_request"))
     C(mapper.GetOutputPort("map"), risk.GetInputPort("map"))
+    C(controller.GetOutputPort("progress"), risk.GetInputPort("progress"))
     C(ref_source.get_output_port(), planner.GetInputPort("reference_path"))
     C(controller.GetOutputPort("base_pose"), planner.GetInputPort("pose"))
     C(risk.GetOutputPort("risk"), planner.GetInputPort("risk"))

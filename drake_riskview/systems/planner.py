@@ -53,6 +53,7 @@ class PlannerState:
     reason: str = ""
     retries: int = 0  # exploration retries since the last progress
     plans_this_segment: int = 0
+    best_distance: float = math.inf  # closest approach (metres) to the pursued waypoint so far
     plans: int = 0
     proxies: int = 0
     explorations: int = 0
@@ -64,6 +65,22 @@ def look_plan(plan_id: int, yaw0: float, views: int, segment: int, reason: str) 
     yaws = yaw0 + 2.0 * math.pi * np.arange(max(1, views)) / max(1, views)
     return PlanSnapshot(plan_id=plan_id, kind="look", path=np.zeros((0, 2)), yaws=yaws,
                         segment=segment, reason=reason)
+
+
+def frontier_goal(risk, p: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+    """The safe cell connected to the robot's cell that lies closest to `goal` ([2] metres),
+    or None when the robot's cell is not safe. Exploration drives there when no proxy subgoal
+    exists within δ of the goal: it is the edge of the known safe space facing the goal."""
+    from scipy import ndimage
+
+    grid, safe = risk.grid, np.asarray(risk.safe, dtype=bool)
+    idx = grid.world_to_index(p)
+    if not grid.contains_index(idx) or not safe[tuple(idx)]:
+        return None
+    labels, _ = ndimage.label(safe, structure=np.ones((3, 3), dtype=int))
+    comp = np.argwhere(labels == labels[tuple(idx)])
+    pts = grid.index_to_world(comp)
+    return pts[int(np.argmin(np.linalg.norm(pts - goal, axis=1)))]
 
 
 def planner_step(
@@ -117,6 +134,7 @@ def planner_step(
         s.segment += 1
         s.retries = 0
         s.plans_this_segment = 0
+        s.best_distance = math.inf
         last = PlanSnapshot(plan_id=0, kind="none", path=np.zeros((0, 2)))
     if s.segment >= M:
         s.state = "goal_reached"
@@ -128,6 +146,10 @@ def planner_step(
                     f"{s.plans_this_segment} local plans")
         return s
     goal = np.asarray(reference[s.segment][:2], dtype=float)
+    dist = float(np.linalg.norm(p - goal))
+    if dist < s.best_distance - loop.goal_tolerance:
+        s.retries = 0  # real progress towards the waypoint: exploration starts afresh
+    s.best_distance = min(s.best_distance, dist)
     growth = planning.proxy_radius_growth ** s.retries
     result = plan_fn(p, goal, risk, planning.proxy_radius * growth, planning.region_margin * growth)
     s.plans += 1
@@ -157,15 +179,30 @@ def planner_step(
     why = result.reason if not result.ok else "proxy subgoal at the current pose (no progress)"
     if s.retries >= planning.max_explore_retries:
         s.state = "unreachable"
-        s.reason = f"waypoint {s.segment} {list(np.round(goal, 3))}: {why} after {s.retries} explorations"
+        s.reason = (f"waypoint {s.segment} {[round(float(v), 3) for v in goal]}: {why} after "
+                    f"{s.retries} explorations")
         s.events.append((time_s, s.reason))
         return s
     s.retries += 1
     s.explorations += 1
+    # First try to move to the edge of the known safe space facing the goal; else look around.
+    f = frontier_goal(risk, p, goal)
+    if f is not None and np.linalg.norm(f - goal) < dist - loop.goal_tolerance:
+        fr = plan_fn(p, f, risk, planning.proxy_radius, planning.region_margin * growth)
+        if fr.ok and fr.path is not None and np.linalg.norm(np.asarray(fr.path)[-1, :2] - p) > loop.goal_tolerance:
+            s.plan = PlanSnapshot(
+                plan_id=s.next_id, kind="path", path=np.asarray(fr.path, dtype=float)[:, :2],
+                subgoal=np.asarray(fr.path, dtype=float)[-1, :2], is_proxy=True,
+                segment=s.segment, reason=f"explore (frontier): {why}", mask=fr.mask,
+                mask_centers=fr.mask_centers, mask_radii=fr.mask_radii)
+            s.next_id += 1
+            s.events.append((time_s, f"explore #{s.retries} at waypoint {s.segment}: frontier "
+                                     f"move to {np.round(f, 2).tolist()} ({why})"))
+            return s
     s.plan = look_plan(s.next_id, float(pose[2]) + math.pi / max(1, loop.explore_views),
                        loop.explore_views, s.segment, f"explore: {why}")
     s.next_id += 1
-    s.events.append((time_s, f"explore #{s.retries} at waypoint {s.segment}: {why}"))
+    s.events.append((time_s, f"explore #{s.retries} at waypoint {s.segment}: look around ({why})"))
     return s
 
 

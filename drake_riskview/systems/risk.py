@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_riskview.errors import InputError
-from drake_riskview.systems.handles import MapHandle, RiskSnapshot, StageTimer
+from drake_riskview.systems.handles import MapHandle, Progress, RiskSnapshot, StageTimer
 
 
 class RiskField(LeafSystem):
@@ -21,6 +21,7 @@ class RiskField(LeafSystem):
         name: RiskField
         input_ports:
         - map
+        - progress (optional)
         output_ports:
         - risk
         - safe_grid
@@ -28,7 +29,10 @@ class RiskField(LeafSystem):
     ``map`` is a `MapHandle`; ``risk`` a `RiskSnapshot` (None until the first map version
     arrives); ``safe_grid`` its [grid.shape] bool array. The cache key is the map version kept
     in the snapshot in this system's abstract state (never in ``self``), so clones of a context
-    stay consistent and Drake's output caching sees every change.
+    stay consistent and Drake's output caching sees every change. When the optional
+    ``progress`` input (the controller's `Progress`) is connected, the field is recomputed only
+    while the controller is idle, i.e. when the planner needs it, not after every keyframe of a
+    look-around (the planner waits until the field includes every capture anyway).
 
     Args:
       compute: callable (MapHandle) -> RiskSnapshot (the functional core).
@@ -44,6 +48,7 @@ class RiskField(LeafSystem):
         self._compute = compute
         self._timer = timer
         self._map = self.DeclareAbstractInputPort("map", AbstractValue.Make(MapHandle()))
+        self._progress = self.DeclareAbstractInputPort("progress", AbstractValue.Make(Progress()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_Empty()))
         ticket = {self.abstract_state_ticket(self._state)}
         self._risk = self.DeclareAbstractOutputPort(
@@ -76,6 +81,8 @@ class RiskField(LeafSystem):
         snap = self._snapshot(context)
         if snap is not None and snap.map_version == handle.version:
             return EventStatus.DidNothing()
+        if self._progress.HasValue(context) and self._progress.Eval(context).mode != "idle":
+            return EventStatus.DidNothing()  # nobody needs the new field yet
         t0 = time.perf_counter()
         new = self._compute(handle)
         if self._timer is not None:
