@@ -1,0 +1,226 @@
+"""The sparse CPU renderer against independent references: the brute-force dense compositor
+(same contract, float64, agreement to 1e-10), gsplat's pure-torch projection, finite
+differences for gradients (splat tensors and camera pose)."""
+
+import math
+
+import pytest
+import torch
+
+from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose, X_WC_torch
+from drake_riskview.config import RenderConfig
+from drake_riskview.errors import InputError
+from drake_riskview.render import (
+    gsplat_available, gsplat_camera, project_gaussians, render_gaussians, render_map,
+)
+from drake_riskview.render_dense import covariance_3d, render_dense
+from drake_riskview.splats import GaussianMap, random_room_map
+
+F64 = torch.float64
+CAM = PinholeCamera.from_fov(32, 24, math.radians(60.0))
+X_BC = X_BC_from_mount([0.1, 0.0, 0.5])
+X0 = torch.tensor(X_WC_from_pose(0.0, 0.0, 0.3, X_BC))
+TOL = 1e-10  # float64: same contract, only summation order differs
+
+
+def scene(n=40, kind="iso", seed=0, spread=0.5, o_max=1.0):
+    """Random splats in front of X0 (about 2 m ahead): means, scales, quats, opacities, colors."""
+    g = torch.Generator().manual_seed(seed)
+    centre = X0[:3, 3] + 2.0 * X0[:3, 2]  # 2 m along the optical axis
+    means = centre + spread * torch.randn(n, 3, generator=g, dtype=F64)
+    width = 1 if kind == "iso" else 3
+    scales = 0.03 + 0.2 * torch.rand(n, width, generator=g, dtype=F64)
+    quats = torch.randn(n, 4, generator=g, dtype=F64) if kind == "rot" else None
+    opac = o_max * torch.rand(n, generator=g, dtype=F64)
+    colors = torch.rand(n, 3, generator=g, dtype=F64)
+    return means, scales, quats, opac, colors
+
+
+def assert_same(a, b, tol=TOL):
+    for x, y, name in zip(a, b, ("rgb", "depth", "alpha")):
+        assert torch.isfinite(x).all(), name
+        err = (x - y).abs().max().item()
+        assert err <= tol, f"{name} differs by {err}"
+
+
+@pytest.mark.parametrize("kind", ["iso", "axis", "rot"])
+def test_matches_dense(kind):
+    args = scene(kind=kind)
+    kw = dict(background=(0.1, 0.2, 0.3))
+    out = render_gaussians(*args, CAM, X0, **kw)
+    ref = render_dense(*args, CAM, X0, **kw)
+    assert ref[2].max() > 0.5  # the scene really covers pixels
+    assert_same(out, ref)
+
+
+def test_matches_dense_other_rules():
+    args = scene(n=60, kind="rot", seed=3)
+    kw = dict(background=(0.5, 0.5, 0.5), sigma_extent=2.0, eps2d=0.1, min_alpha=0.05, max_alpha=0.9)
+    assert_same(render_gaussians(*args, CAM, X0, **kw), render_dense(*args, CAM, X0, **kw))
+
+
+def test_edge_cases_behind_overlapping_faint():
+    means, scales, quats, opac, colors = scene(n=30, kind="iso", seed=1)
+    behind = X0[:3, 3] - 1.5 * X0[:3, 2] + 0.2 * torch.randn(10, 3, dtype=F64)  # behind the camera
+    at_near = (X0[:3, 3] + 0.5 * CAM.near * X0[:3, 2])[None]  # between camera and near plane
+    same = means[:1].repeat(5, 1)  # five splats at exactly one spot, different sizes
+    means = torch.cat([means, behind, at_near, same])
+    k = means.shape[0] - scales.shape[0]
+    scales = torch.cat([scales, 0.1 + torch.rand(k, 1, dtype=F64)])
+    opac = torch.cat([opac, torch.rand(k, dtype=F64)])
+    opac[:5] = 1e-3  # below min_alpha everywhere: no contribution
+    opac[5] = 1.0  # clamped to max_alpha
+    colors = torch.cat([colors, torch.rand(k, 3, dtype=F64)])
+    out = render_gaussians(means, scales, None, opac, colors, CAM, X0)
+    assert_same(out, render_dense(means, scales, None, opac, colors, CAM, X0))
+
+
+def test_faint_splats_change_nothing():
+    means, scales, quats, opac, colors = scene(n=30, seed=2)
+    base = render_gaussians(means, scales, None, opac, colors, CAM, X0)
+    faint = torch.full((5,), 0.5 / 255.0, dtype=F64)
+    out = render_gaussians(
+        torch.cat([means, means[:5]]), torch.cat([scales, scales[:5]]), None,
+        torch.cat([opac, faint]), torch.cat([colors, colors[:5]]), CAM, X0,
+    )
+    assert_same(out, base, tol=0.0)
+
+
+def test_empty_and_all_behind():
+    bg = (0.2, 0.4, 0.6)
+    for n in (0, 7):
+        means = X0[:3, 3] - 2.0 * X0[:3, 2] + torch.zeros(n, 3, dtype=F64)
+        rgb, depth, alpha = render_gaussians(
+            means, torch.ones(n, 1, dtype=F64) * 0.1, None, torch.full((n,), 0.9, dtype=F64),
+            torch.rand(n, 3, dtype=F64), CAM, X0, background=bg,
+        )
+        assert rgb.shape == (CAM.height, CAM.width, 3)
+        assert torch.equal(rgb, torch.tensor(bg, dtype=F64).expand_as(rgb))
+        assert torch.equal(depth, torch.zeros_like(depth)) and torch.equal(alpha, torch.zeros_like(alpha))
+
+
+def test_bad_shapes_raise():
+    means, scales, quats, opac, colors = scene(n=5)
+    with pytest.raises(InputError, match="opacities"):
+        render_gaussians(means, scales, None, opac[:4], colors, CAM, X0)
+    with pytest.raises(InputError, match="X_WC"):
+        render_gaussians(means, scales, None, opac, colors, CAM, X0[:3])
+
+
+def test_projection_matches_gsplat_torch_reference():
+    """Means, conics and depths against gsplat's pure-torch EWA projection (float64, 1e-9).
+
+    gsplat takes a world-to-camera viewmat and puts pixel centres at +0.5; `gsplat_camera`
+    converts. Splats are kept inside the view so gsplat's off-screen Jacobian clamp is inactive.
+    """
+    from gsplat.cuda._torch_impl import _fully_fused_projection
+
+    means, scales, quats, _, _ = scene(n=50, kind="rot", seed=4, spread=0.3)
+    proj = project_gaussians(means, scales, quats, CAM, X0, eps2d=0.3)
+    assert proj.index.numel() == 50
+    viewmat, K = gsplat_camera(CAM, X0)
+    covars = covariance_3d(scales, quats)
+    radii, means2d, depths, conics, _ = _fully_fused_projection(
+        means, covars, viewmat[None], K[None], CAM.width, CAM.height, eps2d=0.3,
+    )
+    i = proj.index
+    assert torch.allclose(proj.mean2d, means2d[0, i] - 0.5, atol=1e-9, rtol=0)
+    assert torch.allclose(proj.depth, depths[0, i], atol=1e-12, rtol=0)
+    assert torch.allclose(proj.conic, conics[0, i], atol=1e-9, rtol=1e-9)
+
+
+def test_float32_close_to_float64():
+    gmap = random_room_map(2000, seed=1, dtype=F64)
+    cam = PinholeCamera.from_fov(80, 60, math.radians(60.0), near=0.1)
+    X = torch.tensor(X_WC_from_pose(3.0, 2.5, 0.4, X_BC_from_mount([0.15, 0.0, 0.6])))
+    a = render_map(gmap, cam, X, RenderConfig(backend="torch"))
+    b = render_map(gmap.to(dtype=torch.float32), cam, X.float(), RenderConfig(backend="torch"))
+    assert a.alpha.mean() > 0.5
+    for x, y in zip(a, b):
+        assert (x - y.double()).abs().max() < 2e-4
+
+
+def _weighted_loss(fn, args, X, seed=5):
+    g = torch.Generator().manual_seed(seed)
+    rgb, depth, alpha = fn(*args, CAM, X, background=(0.2, 0.3, 0.4), min_alpha=0.0, sigma_extent=8.0)
+    w = [torch.randn(t.shape, generator=g, dtype=F64) for t in (rgb, depth, alpha)]
+    return (rgb * w[0]).sum() + (depth * w[1]).sum() + (alpha * w[2]).sum()
+
+
+@pytest.mark.parametrize("kind", ["iso", "rot"])
+def test_gradients_match_dense_and_finite_differences(kind):
+    """Autograd gradients w.r.t. every splat tensor and X_WC equal the dense renderer's, and
+    directional finite differences (float64, central, h = 1e-6) to 1e-6 relative. min_alpha = 0
+    and a wide extent make the image smooth in the parameters."""
+    args = [t.clone().requires_grad_(True) for t in scene(n=25, kind=kind, seed=6, o_max=0.95) if t is not None]
+    if kind == "iso":
+        args.insert(2, None)
+    leaves = [t for t in args if t is not None]
+    X = X0.clone().requires_grad_(True)
+    grads = torch.autograd.grad(_weighted_loss(render_gaussians, args, X), leaves + [X])
+    ref = torch.autograd.grad(_weighted_loss(render_dense, args, X), leaves + [X])
+    for g, r in zip(grads, ref):
+        assert (g - r).abs().max() <= 1e-9 * max(1.0, r.abs().max().item())
+    gen = torch.Generator().manual_seed(7)
+    h = 1e-6
+    with torch.no_grad():
+        for j, t in enumerate(leaves + [X]):
+            v = torch.randn(t.shape, generator=gen, dtype=F64)
+            def at(s):
+                vals = [u + s * v if k == j else u for k, u in enumerate(leaves + [X])]
+                it = iter(vals[:-1])
+                a = [None if u is None else next(it) for u in args]
+                return _weighted_loss(render_gaussians, a, vals[-1])
+            fd = (at(h) - at(-h)) / (2 * h)
+            an = (grads[j] * v).sum()
+            assert abs(fd - an) <= 1e-6 * max(1.0, abs(an.item())), (j, fd.item(), an.item())
+
+
+def test_gradient_wrt_yaw_matches_finite_difference():
+    means, scales, _, opac, colors = scene(n=40, seed=8)
+
+    def loss(yaw):
+        X = X_WC_torch(torch.zeros(2, dtype=F64), yaw, X_BC)
+        rgb, depth, alpha = render_gaussians(means, scales, None, opac, colors, CAM, X, min_alpha=0.0, sigma_extent=8.0)
+        return (rgb[..., 0] * torch.linspace(0, 1, CAM.width, dtype=F64)).sum() + depth.sum()
+
+    y = torch.tensor(0.3, dtype=F64, requires_grad=True)
+    (g,) = torch.autograd.grad(loss(y), y)
+    h = 1e-6
+    fd = (loss(torch.tensor(0.3 + h, dtype=F64)) - loss(torch.tensor(0.3 - h, dtype=F64))) / (2 * h)
+    assert abs(g.item()) > 1e-3
+    assert abs(g.item() - fd.item()) <= 1e-6 * abs(fd.item())
+
+
+def test_render_map_and_config():
+    means, scales, _, opac, colors = scene(n=30, seed=9)
+    gmap = GaussianMap.from_activated(means, scales, opac.clamp(1e-4, 1 - 1e-4), colors.clamp(1e-4, 1 - 1e-4))
+    cfg = RenderConfig(backend="torch", background=[0.3, 0.3, 0.3], sigma_extent=2.5)
+    out = render_map(gmap, CAM, X0, cfg)
+    ref = render_dense(gmap.means, gmap.scales(), None, gmap.opacities(), gmap.colors(), CAM, X0,
+                       background=(0.3, 0.3, 0.3), sigma_extent=2.5)
+    assert_same(out, ref)
+    with pytest.raises(InputError, match="backend"):
+        render_map(gmap, CAM, X0, RenderConfig(backend="vulkan"))
+
+
+@pytest.mark.skipif(gsplat_available(), reason="checks the no-CUDA error path")
+def test_gsplat_backend_without_cuda_raises():
+    gmap = random_room_map(10, dtype=torch.float32)
+    with pytest.raises(InputError, match="CUDA"):
+        render_map(gmap, CAM, X0.float(), RenderConfig(backend="gsplat"))
+    # "auto" falls back to the CPU renderer.
+    out = render_map(gmap, CAM, X0.float(), RenderConfig(backend="auto"))
+    assert out.rgb.shape == (CAM.height, CAM.width, 3)
+
+
+@pytest.mark.skipif(not gsplat_available(), reason="gsplat's rasterizer needs CUDA")
+def test_gsplat_backend_close_to_cpu():  # pragma: no cover - needs a GPU
+    gmap = random_room_map(3000, seed=2)
+    cam = PinholeCamera.from_fov(80, 60, math.radians(60.0), near=0.1)
+    X = torch.tensor(X_WC_from_pose(3.0, 2.5, 0.4, X_BC_from_mount([0.15, 0.0, 0.6])), dtype=torch.float32)
+    cpu = render_map(gmap, cam, X, RenderConfig(backend="torch"))
+    gpu = render_map(gmap.to("cuda"), cam, X.cuda(), RenderConfig(backend="gsplat"))
+    # Different cut-offs (gsplat: 3.33σ tiles, early stop at T < 1e-4): close, not equal.
+    assert (cpu.rgb - gpu.rgb.cpu()).abs().mean() < 0.02
+    assert (cpu.alpha - gpu.alpha.cpu()).abs().mean() < 0.02
