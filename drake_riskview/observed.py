@@ -70,7 +70,7 @@ def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
         ax_c = np.concatenate(axes)
         sg_c = np.concatenate(signs)
         order = np.lexsort((t_c, ray_c))
-        ray_c, ax_c, sg_c = ray_c[order], ax_c[order], sg_c[order]
+        ray_c, ax_c, sg_c, t_c = ray_c[order], ax_c[order], sg_c[order], t_c[order]
         step = np.zeros((len(ray_c), 3), dtype=np.int64)
         step[np.arange(len(ray_c)), ax_c] = sg_c
         cum = np.cumsum(step, axis=0)
@@ -81,16 +81,22 @@ def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
         cells_c = i0 + cum - before[ray_c]
     else:
         ray_c = np.zeros(0, dtype=np.int64)
+        t_c = np.zeros(0)
         cells_c = np.zeros((0, 3), dtype=np.int64)
-    # Interleave each ray's start cell before its crossings.
+    # Interleave each ray's start cell before its crossings; entry parameter of each visited cell.
     ray_all = np.concatenate([np.arange(R), ray_c])
     cell_all = np.concatenate([np.broadcast_to(i0, (R, 3)), cells_c])
+    t_in = np.concatenate([np.zeros(R), t_c])
     pos = np.concatenate([np.full(R, -1), np.arange(len(ray_c))])
     order = np.lexsort((pos, ray_all))
-    ray_all, cell_all = ray_all[order], cell_all[order]
+    ray_all, cell_all, t_in = ray_all[order], cell_all[order], t_in[order]
     last = np.zeros(len(ray_all), dtype=bool)
     last[np.cumsum(n_cross + 1) - 1] = True
-    return ray_all, cell_all, last
+    # A segment starting exactly on a cell face spends zero length in the start cell: drop it
+    # (the face-crossing at t = 0 already moved into the right cell).
+    t_out = np.append(t_in[1:], 1.0)
+    keep = last | (t_out > t_in)
+    return ray_all[keep], cell_all[keep], last[keep]
 
 
 class ObservedSpace:
