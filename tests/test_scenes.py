@@ -1,0 +1,151 @@
+"""Scenes: every shipped scenario loads and renders; generator determinism; bad input errors."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from drake_riskview import scenes
+from drake_riskview.config import MODELS_DIR, SCENARIOS_DIR, load_scenario
+from drake_riskview.errors import ConfigError, SceneError
+from drake_riskview.groundtruth import GroundTruth, scenario_ground_truth
+
+SHIPPED = sorted(SCENARIOS_DIR.glob("*.yaml"))
+
+
+def test_the_expected_scenarios_are_shipped():
+    names = {p.stem for p in SHIPPED}
+    assert {"default_apartment", "office", "procedural", "mesh_room", "tiny_room"} <= names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_scenario_loads_renders_and_is_connected(path):
+    from drake_riskview.robot import RgbdRig
+
+    s = load_scenario(path)
+    s.camera.width, s.camera.height = 80, 60  # small: this is about loading, not image quality
+    rig = RgbdRig(s)
+    w = np.asarray(s.reference_waypoints)
+    rgb, depth, _ = rig.render(w[0, 0], w[0, 1], s.start_yaw)
+    assert rgb.std() > 5, "blank RGB"
+    valid = np.isfinite(depth) & (depth > 0)
+    assert valid.mean() > 0.5
+    sgt = scenario_ground_truth(s, GroundTruth.from_geometry(rig.geometry()))
+    assert sgt.shortest.length > 0
+    assert not sgt.occupied[tuple(sgt.shortest.cells.T)].any()
+
+
+def test_apartment_has_rooms_textures_and_size():
+    boxes = scenes.default_apartment_boxes()
+    floor = next(b for b in boxes if b.name == "floor")
+    assert floor.size[:2] == (10, 8)
+    assert len({b.material for b in boxes}) >= 8
+    assert sum(b.name.startswith("wall_") for b in boxes) >= 8  # outer walls + walls with doors
+    # The committed SDF is the one the code generates.
+    text = (MODELS_DIR / "scenes/apartment/apartment.sdf").read_text()
+    for b in boxes:
+        assert f'<link name="{b.name}">' in text
+
+
+def test_assets_are_small():
+    total = sum(p.stat().st_size for p in MODELS_DIR.rglob("*") if p.is_file())
+    assert total < 2 * 1024 * 1024, total
+
+
+def test_textured_box_obj_has_normals_and_uvs_in_range(tmp_path):
+    text = scenes.textured_box_obj([2.3, 0.1, 1.2], "wood_dark", tile=1.0)
+    uv = np.array([[float(t) for t in line.split()[1:]] for line in text.splitlines()
+                   if line.startswith("vt ")])
+    assert uv.min() >= 0 and uv.max() <= 1
+    assert sum(line.startswith("vn ") for line in text.splitlines()) == 6
+    (tmp_path / "b.obj").write_text(text)
+    m = trimesh.load(tmp_path / "b.obj", force="mesh", process=False)
+    np.testing.assert_allclose(m.extents, [2.3, 0.1, 1.2], atol=1e-6)
+    # Tiles cover each face exactly once, with outward winding (so VTK's culling keeps them).
+    assert m.area == pytest.approx(2 * (2.3 * 0.1 + 2.3 * 1.2 + 0.1 * 1.2))
+    assert np.all(np.einsum("ij,ij->i", m.face_normals, m.triangles_center) > 0)
+    with pytest.raises(SceneError, match="box size"):
+        scenes.textured_box_obj([1.0, -1.0, 1.0], "wood_dark")
+
+
+def test_procedural_generator_is_deterministic_per_seed():
+    a = scenes.procedural_apartment_boxes(7)
+    b = scenes.procedural_apartment_boxes(7)
+    c = scenes.procedural_apartment_boxes(8)
+    assert a == b
+    assert a != c
+    assert sum(x.name.startswith("furniture") for x in a) >= 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 5])
+def test_procedural_rooms_are_connected(seed):
+    s = load_scenario(SCENARIOS_DIR / "procedural.yaml")
+    s.scene.seed = seed
+    s.scene.gt_grid_spacing = 0.1
+    sgt = scenario_ground_truth(s)
+    assert sgt.shortest.length >= np.hypot(8.8, 6.8) - 1e-6
+
+
+def test_mesh_scene_repairs_missing_normals(tmp_path, monkeypatch):
+    monkeypatch.setattr(scenes, "CACHE_DIR", tmp_path / "cache")
+    ply = MODELS_DIR / "scenes/mesh_room/room.ply"
+    assert b"nx" not in ply.read_bytes()[:400]  # shipped without normals
+    obj = scenes.repaired_mesh_obj(ply, scale=2.0)
+    text = obj.read_text()
+    assert "\nvn " in text
+    again = scenes.repaired_mesh_obj(ply, scale=2.0)
+    assert again == obj  # cached
+    m = trimesh.load(obj, force="mesh")
+    np.testing.assert_allclose(m.extents[:2], [12.1 + 0.0, 10.0 + 0.05 * 2], atol=0.11)
+
+
+def test_mesh_scene_pose_and_scale(tmp_path):
+    s = load_scenario(SCENARIOS_DIR / "mesh_room.yaml")
+    s.scene.mesh_pose = [1.0, 2.0, 0.0, 0.0, 0.0, 0.0]
+    s.scene.mesh_scale = 0.5
+    g = scenes.scene_geometry(s)
+    # The room spans x 0..6, y 0..5 (walls 0.1 thick centred on the edges).
+    np.testing.assert_allclose(g.bounds_min, [1.0 - 0.025, 2.0 - 0.025], atol=1e-6)
+    np.testing.assert_allclose(g.bounds_max, [1.0 + 3.025, 2.0 + 2.525], atol=1e-6)
+
+
+def write(tmp_path, text, name="s.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_unknown_yaml_key_is_named(tmp_path):
+    p = write(tmp_path, "scene: {kind: apartment, sead: 3}\nreference_waypoints: [[1, 1], [2, 2]]\n")
+    with pytest.raises(ConfigError, match="sead"):
+        load_scenario(p)
+
+
+def test_missing_mesh_file_is_named(tmp_path):
+    p = write(tmp_path, "scene: {kind: mesh, file: nowhere/chair.obj}\n"
+                        "reference_waypoints: [[1, 1], [2, 2]]\n")
+    with pytest.raises(SceneError, match="chair.obj"):
+        scenes.scene_geometry(load_scenario(p))
+
+
+def test_waypoint_outside_bounds_is_named(tmp_path):
+    p = write(tmp_path, "scene: {kind: sdf, file: package://drake_riskview/scenes/tiny_room/tiny_room.sdf}\n"
+                        "reference_waypoints: [[0.6, 1.0], [7.0, 1.0], [3.4, 1.6]]\n")
+    with pytest.raises(SceneError, match=r"waypoint 1 \[7.0, 1.0\] lies outside the scene bounds"):
+        scenario_ground_truth(load_scenario(p))
+
+
+def test_start_inside_obstacle_is_named(tmp_path):
+    p = write(tmp_path, "scene: {kind: sdf, file: package://drake_riskview/scenes/tiny_room/tiny_room.sdf}\n"
+                        "reference_waypoints: [[2.0, 1.75], [3.4, 1.6]]\n")
+    with pytest.raises(SceneError, match=r"start \[2.0, 1.75\] is inside an obstacle"):
+        scenario_ground_truth(load_scenario(p))
+
+
+def test_drake_models_fails_fast_offline(tmp_path):
+    sdf = write(tmp_path, '<?xml version="1.0"?><sdf version="1.9"><model name="m"><static>true</static>'
+                          '<link name="l"><visual name="v"><geometry><mesh>'
+                          '<uri>package://drake_models/veggies/pepper.obj</uri></mesh></geometry>'
+                          '</visual></link></model></sdf>', "m.sdf")
+    p = write(tmp_path, f"scene: {{kind: sdf, file: {sdf}}}\nreference_waypoints: [[0, 0], [1, 1]]\n")
+    with pytest.raises(SceneError, match="drake_models"):
+        scenes.scene_geometry(load_scenario(p))
