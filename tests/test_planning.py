@@ -1,0 +1,189 @@
+"""Safe local planning: A* optimality vs scipy's Dijkstra, safe-set paths, proxy subgoal, typed
+failures, waypoints and the forward mask."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.sparse.csgraph import dijkstra
+
+from drake_riskview.config import PlanningConfig
+from drake_riskview.errors import InputError
+from drake_riskview.grid import GridSpec
+from drake_riskview.planning import (
+    PlanStatus, astar, extract_waypoints, forward_mask, grid_graph, neighbour_offsets, plan_segment,
+    proxy_radius_for_retry,
+)
+
+
+def path_cost(idx, spacing, mult=None):
+    steps = np.diff(idx, axis=0)
+    L = spacing * np.linalg.norm(steps, axis=1)
+    if mult is not None:
+        L = L * mult[tuple(idx[1:].T)]
+    return L.sum()
+
+
+@pytest.mark.parametrize("shape, conn", [((40, 30), 4), ((40, 30), 8), ((12, 10, 9), 6), ((12, 10, 9), 26)])
+@pytest.mark.parametrize("penalty", [False, True])
+def test_astar_cost_equals_dijkstra(shape, conn, penalty):
+    rng = np.random.default_rng(len(shape) * 100 + conn + penalty)
+    for trial in range(6):
+        free = rng.uniform(size=shape) > 0.3
+        s = tuple(rng.integers(0, n) for n in shape)
+        t = tuple(rng.integers(0, n) for n in shape)
+        free[t] = True
+        free[s] = rng.uniform() < 0.5  # the start may itself be blocked (it is still allowed)
+        mult = 1.0 + rng.uniform(0, 3, size=shape) if penalty else None
+        idx, cost, _, _ = astar(free, s, t, 0.1, conn, multiplier=mult)
+        G = grid_graph(free, 0.1, conn, start=s, multiplier=mult)
+        ref = dijkstra(G, indices=int(np.ravel_multi_index(s, shape)))[np.ravel_multi_index(t, shape)]
+        if not np.isfinite(ref):
+            assert idx is None and cost == math.inf
+            continue
+        assert cost == pytest.approx(ref, rel=1e-12, abs=1e-12)
+        assert tuple(idx[0]) == s and tuple(idx[-1]) == t
+        steps = np.diff(idx, axis=0)
+        allowed = {tuple(d) for d in neighbour_offsets(len(shape), conn)}
+        assert all(tuple(d) in allowed for d in steps)
+        assert all(free[tuple(c)] for c in idx[1:])
+        assert path_cost(idx, 0.1, mult) == pytest.approx(cost, rel=1e-12)
+
+
+def field_with_wall(gap: bool):
+    """A 2-D field on a 6 m × 4 m grid: a wall at x = 3 m (α low), with or without a gap."""
+    grid = GridSpec((0.0, 0.0), 0.1, (61, 41))
+    x, y = np.meshgrid(*grid.axes(), indexing="ij")
+    wall_d = np.abs(x - 3.0)
+    if gap:
+        wall_d = np.where(np.abs(y - 3.0) < 0.5, 2.0, wall_d)
+    alpha = np.minimum(wall_d, 2.0) - 0.1
+    return grid, alpha
+
+
+CFG = PlanningConfig(gamma=0.3, region_margin=3.0, proxy_radius=1.0, waypoint_spacing=0.5)
+
+
+def test_path_stays_in_the_safe_set_and_is_optimal():
+    grid, alpha = field_with_wall(gap=True)
+    plan = plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], CFG)
+    assert plan.status is PlanStatus.OK and plan.ok and not plan.is_proxy
+    assert np.allclose(plan.path[0], [1.0, 1.0]) and np.allclose(plan.path[-1], [5.0, 1.0])
+    idx = grid.world_to_index(plan.path)
+    assert np.all(alpha[tuple(idx.T)] >= CFG.gamma)
+    # Independent optimum on the same region.
+    lo, hi = plan.region
+    sl = tuple(slice(a, b + 1) for a, b in zip(lo, hi))
+    safe = alpha[sl] >= CFG.gamma
+    G = grid_graph(safe, grid.spacing, 8)
+    s, t = grid.world_to_index([1.0, 1.0]) - lo, grid.world_to_index([5.0, 1.0]) - lo
+    ref = dijkstra(G, indices=int(np.ravel_multi_index(s, safe.shape)))[np.ravel_multi_index(t, safe.shape)]
+    assert plan.cost == pytest.approx(ref, rel=1e-12)
+    # Waypoints: path cells, ~0.5 m apart, ending at the goal.
+    assert np.allclose(plan.waypoints[-1], [5.0, 1.0])
+    assert all(any(np.allclose(w, p) for p in plan.path) for w in plan.waypoints)
+
+
+def test_unreachable_goal_is_typed_and_fast():
+    grid, alpha = field_with_wall(gap=False)
+    plan = plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], CFG)
+    assert plan.status is PlanStatus.UNREACHABLE and not plan.ok and len(plan.path) == 0
+    assert "connected" in plan.reason
+
+
+def test_outside_grid_is_typed():
+    grid, alpha = field_with_wall(gap=True)
+    assert plan_segment(alpha, grid, [1.0, 1.0], [50.0, 1.0], CFG).status is PlanStatus.GOAL_OUTSIDE
+    assert plan_segment(alpha, grid, [-5.0, 1.0], [5.0, 1.0], CFG).status is PlanStatus.START_OUTSIDE
+
+
+@pytest.mark.parametrize("reachable_only", [True, False])
+def test_proxy_subgoal_is_the_argmax_in_the_ball(reachable_only):
+    rng = np.random.default_rng(7)
+    grid = GridSpec((0.0, 0.0), 0.1, (41, 41))
+    alpha = rng.uniform(0.0, 1.0, size=grid.shape)
+    alpha[:, :8] = 1.0  # a safe corridor along y = 0 .. 0.7 m for the start
+    goal = np.array([2.0, 2.0])
+    alpha[tuple(grid.world_to_index(goal))] = 0.0  # the reference waypoint is unsafe
+    cfg = dataclasses.replace(CFG, gamma=0.5, proxy_reachable_only=reachable_only, region_margin=3.0)
+    plan = plan_segment(alpha, grid, [0.2, 0.2], goal, cfg)
+    assert plan.is_proxy
+    pts = grid.points()
+    in_ball = (np.linalg.norm(pts - goal, axis=1) <= cfg.proxy_radius) & (alpha.ravel() >= cfg.gamma)
+    if not reachable_only:
+        best = alpha.ravel()[in_ball].max()
+        assert alpha[tuple(grid.world_to_index(plan.subgoal))] == best
+        assert plan.status in (PlanStatus.PROXY, PlanStatus.UNREACHABLE)
+    else:
+        assert plan.status is PlanStatus.PROXY
+        from scipy import ndimage
+        lab, _ = ndimage.label(alpha >= cfg.gamma, structure=np.ones((3, 3)))
+        reach = (lab == lab[tuple(grid.world_to_index([0.2, 0.2]))]).ravel()
+        best = alpha.ravel()[in_ball & reach].max()
+        assert alpha[tuple(grid.world_to_index(plan.subgoal))] == best
+        assert np.allclose(plan.path[-1], plan.subgoal)
+        idx = grid.world_to_index(plan.path[1:])
+        assert np.all(alpha[tuple(idx.T)] >= cfg.gamma)
+
+
+def test_no_proxy_and_observed_mask_and_start_exemption():
+    grid, alpha = field_with_wall(gap=True)
+    # Goal inside the wall and δ too small to reach safe cells: no proxy.
+    plan = plan_segment(alpha, grid, [1.0, 1.0], [3.0, 1.0], dataclasses.replace(CFG, proxy_radius=0.2))
+    assert plan.status is PlanStatus.NO_PROXY and plan.is_proxy and plan.subgoal is None
+    # Never-observed cells are unsafe: only the start's half is observed.
+    obs = np.zeros(grid.shape, dtype=bool)
+    obs[:25] = True
+    plan = plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], CFG, observed_free=obs)
+    assert plan.status is PlanStatus.NO_PROXY
+    # The start cell may be unsafe: the robot leaves it.
+    a2 = alpha.copy()
+    a2[tuple(grid.world_to_index([1.0, 1.0]))] = -1.0
+    assert plan_segment(a2, grid, [1.0, 1.0], [5.0, 1.0], CFG).status is PlanStatus.OK
+    assert proxy_radius_for_retry(CFG, 2) == pytest.approx(CFG.proxy_radius * CFG.proxy_radius_growth**2)
+
+
+def test_expansion_budget_and_bad_inputs():
+    grid, alpha = field_with_wall(gap=True)
+    plan = plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], dataclasses.replace(CFG, max_expansions=5))
+    assert plan.status is PlanStatus.BUDGET
+    with pytest.raises(InputError, match="NaN"):
+        plan_segment(np.where(alpha > 1, np.nan, alpha), grid, [1.0, 1.0], [5.0, 1.0], CFG)
+    with pytest.raises(InputError, match="z_goal"):
+        plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0, 0.0], CFG)
+
+
+def test_aerial_3d_plan():
+    grid = GridSpec((0.0, 0.0, 0.0), 0.2, (16, 12, 10))
+    p = grid.points()
+    d = np.linalg.norm(p - [1.5, 1.1, 0.9], axis=1) - 0.6  # a ball obstacle
+    alpha = d.reshape(grid.shape)
+    cfg = dataclasses.replace(CFG, connectivity=26, gamma=0.2)
+    plan = plan_segment(alpha, grid, [0.2, 1.1, 0.9], [2.8, 1.1, 0.9], cfg)
+    assert plan.status is PlanStatus.OK
+    idx = grid.world_to_index(plan.path)
+    assert np.all(alpha[tuple(idx.T)] >= cfg.gamma)
+
+
+def test_waypoints_spacing():
+    path = np.stack([np.arange(11) * 0.1, np.zeros(11)], axis=1)
+    w = extract_waypoints(path, 0.3)
+    assert np.allclose(w[:, 0], [0.3, 0.6, 0.9, 1.0])
+
+
+def test_forward_mask_contains_and_select(rng):
+    path = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    a = np.array([0.5, np.inf])
+    m = forward_mask(path, a, 1.5, 1.0)
+    assert m.radii[0] == pytest.approx(1.5 * math.exp(-0.5)) and m.radii[1] == 0.0
+    pts = rng.uniform(-2, 2, size=(2000, 3))
+    ref = np.linalg.norm(pts - path[0], axis=1) <= m.radii[0]
+    assert np.array_equal(m.contains(pts), ref)
+    assert np.array_equal(m.select(pts), np.nonzero(ref)[0])
+    # 2-D centres (ground planning): vertical cylinders over x-y.
+    m2 = forward_mask(path[:, :2], np.array([0.5, 0.5]), 1.5, 1.0)
+    ref2 = np.min(np.linalg.norm(pts[:, None, :2] - path[None, :, :2], axis=2), axis=1) <= m2.radii[0]
+    assert np.array_equal(m2.contains(pts), ref2)
+    with pytest.raises(InputError):
+        forward_mask(path, np.array([np.nan, 0.0]), 1.5, 1.0)
