@@ -18,6 +18,7 @@ the folder is always consistent.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 import time
@@ -37,7 +38,7 @@ def reference_poses(waypoints, step: float, start_yaw: float) -> np.ndarray:
     if step <= 0:
         raise ValueError(f"step must be positive metres, got {step}")
     poses = [(w[0, 0], w[0, 1], start_yaw)]
-    for a, b in zip(w[:-1], w[1:]):
+    for a, b in itertools.pairwise(w):
         d = b - a
         length = float(np.hypot(*d))
         if length < 1e-9:
@@ -113,7 +114,7 @@ def run_drive(scenario, out_dir: Path, *, frames: int = 4, progress: bool = True
         "reference_length_m": polyline_length(ref),
         "driven_length_m": polyline_length(poses[:, :2]),
         "driven_min_clearance_m": float(clearance.min()),
-        "frames_rendered": int(len(poses)),
+        "frames_rendered": len(poses),
         "frames_saved": sorted(keep),
         "image_size": [scenario.camera.width, scenario.camera.height],
         "render_time_per_frame_s": float(rt.mean()),

@@ -69,12 +69,12 @@ class GroundTruth:
         self._slab_cache: dict[tuple[float, float], object] = {}
 
     @classmethod
-    def from_geometry(cls, geometry) -> "GroundTruth":
+    def from_geometry(cls, geometry) -> GroundTruth:
         """From a `scenes.SceneGeometry`."""
         return cls(geometry.parts, geometry.bounds_min, geometry.bounds_max)
 
     @classmethod
-    def from_scenario(cls, scenario) -> "GroundTruth":
+    def from_scenario(cls, scenario) -> GroundTruth:
         """Parse the scenario's scene (Drake, in scenes.py) and build its ground truth."""
         from drake_riskview.scenes import scene_geometry
 

@@ -79,9 +79,15 @@ def add_robot_and_scene(builder, scenario: Scenario, *, renderer_name: str = REN
     """Add a SceneGraph (unless given) with a VTK renderer, the scene, the kinematic base and its
     RGB-D sensor to `builder`, and return the handles (ports are not exported)."""
     from pydrake.geometry import (
-        ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, LightParameter,
+        ClippingRange,
+        ColorRenderCamera,
+        DepthRange,
+        DepthRenderCamera,
+        LightParameter,
         MakeRenderEngineVtk,
-        RenderCameraCore, RenderEngineVtkParams, SceneGraph,
+        RenderCameraCore,
+        RenderEngineVtkParams,
+        SceneGraph,
     )
     from pydrake.math import RigidTransform
     from pydrake.multibody.plant import MultibodyPlant

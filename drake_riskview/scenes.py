@@ -373,7 +373,7 @@ def repaired_mesh_obj(path: Path, scale: float = 1.0) -> Path:
         return out
     try:
         mesh = trimesh.load(str(path), force="mesh", process=True)
-    except Exception as e:
+    except (ValueError, KeyError, IndexError, OSError, TypeError) as e:  # trimesh's loaders
         raise SceneError(f"cannot read mesh file {path}: {e}") from None
     if len(mesh.faces) == 0:
         raise SceneError(f"mesh file {path} has no triangles")
@@ -483,9 +483,7 @@ def add_scene(plant, scenario: Scenario) -> list:
         else:
             for f in files:
                 instances += parser.AddModels(str(f))
-    except SceneError:
-        raise
-    except Exception as e:
+    except RuntimeError as e:  # Drake's parser errors
         raise SceneError(f"Drake's parser rejected the scene ({sc.kind}, {files}): {e}") from None
     if sc.kind == "office":
         office = instances[0]
@@ -597,8 +595,8 @@ def extract_geometry(plant, scene_graph, instances, scenario: Scenario | None = 
 
 def scene_geometry(scenario: Scenario) -> SceneGeometry:
     """Parse the scenario's scene into a throwaway plant and return its ground-truth geometry."""
-    from pydrake.multibody.plant import MultibodyPlant
     from pydrake.geometry import SceneGraph
+    from pydrake.multibody.plant import MultibodyPlant
 
     plant = MultibodyPlant(0.0)
     sg = SceneGraph()

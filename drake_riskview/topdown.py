@@ -14,7 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from drake_riskview.figures import (
-    FigureConfig, _new_figure, grid_extent, plot_occupancy, plot_paths, plot_start_goal, save_figure,
+    FigureConfig,
+    _new_figure,
+    grid_extent,
+    plot_occupancy,
+    plot_paths,
+    plot_start_goal,
+    save_figure,
 )
 from drake_riskview.grid import GridSpec
 

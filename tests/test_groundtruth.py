@@ -12,7 +12,11 @@ from drake_riskview.config import SCENARIOS_DIR, load_scenario
 from drake_riskview.errors import SceneError
 from drake_riskview.grid import GridSpec
 from drake_riskview.groundtruth import (
-    GroundTruth, check_scenario, grid_for_bounds, polyline_length, scenario_ground_truth,
+    GroundTruth,
+    check_scenario,
+    grid_for_bounds,
+    polyline_length,
+    scenario_ground_truth,
     shortest_path,
 )
 
@@ -145,7 +149,7 @@ def test_shortest_path_on_a_scene_occupancy(gt):
 
 
 def test_scenario_errors_name_the_problem(gt):
-    kw = dict(radius=0.2, z_min=0.1, z_max=1.2, spacing=0.05, dz=0.05)
+    kw = {"radius": 0.2, "z_min": 0.1, "z_max": 1.2, "spacing": 0.05, "dz": 0.05}
     with pytest.raises(SceneError, match="waypoint 1 .* outside the scene bounds"):
         check_scenario(gt, [[0.3, 0.3], [5.0, 1.0], [3.6, 2.6]], **kw)
     with pytest.raises(SceneError, match="start .* inside an obstacle"):
