@@ -120,7 +120,7 @@ def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, 
     dst = int(np.dot(t, strides))
     g = [math.inf] * n
     parent = [-1] * n
-    closed = bytearray(n)
+    ok = free  # passable and not yet expanded: one lookup per neighbour
     g[src] = 0.0
     heap = [(H[src], H[src], src)]
     push, pop = heapq.heappush, heapq.heappop
@@ -130,19 +130,19 @@ def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, 
     if multiplier is None:
         while heap:
             _, _, u = pop(heap)
-            if closed[u]:
+            if not ok[u]:
                 continue
             if u == dst:
                 found = True
                 break
-            closed[u] = 1
+            ok[u] = 0
             expansions += 1
             if expansions > limit:
                 break
             gu = g[u]
             for off, L in nbrs:
                 v = u + off
-                if free[v] and not closed[v]:
+                if ok[v]:
                     nv = gu + L
                     if nv < g[v]:
                         g[v] = nv
@@ -155,19 +155,19 @@ def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, 
         mult = mult_p.ravel().tolist()
         while heap:
             _, _, u = pop(heap)
-            if closed[u]:
+            if not ok[u]:
                 continue
             if u == dst:
                 found = True
                 break
-            closed[u] = 1
+            ok[u] = 0
             expansions += 1
             if expansions > limit:
                 break
             gu = g[u]
             for off, L in nbrs:
                 v = u + off
-                if free[v] and not closed[v]:
+                if ok[v]:
                     nv = gu + L * mult[v]
                     if nv < g[v]:
                         g[v] = nv
