@@ -75,7 +75,7 @@ def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -
         core = mapping.SplatMapper(camera, scenario.mapping, scenario.render)
         observed = ObservedSpace(grid3, scenario.risk)
         # The robot stands on its own footprint, which its forward camera cannot see.
-        r = scenario.robot.radius
+        r = max(scenario.robot.radius, scenario.loop.start_free_half_size)
         observed.mark_free_box([ref0[0] - r, ref0[1] - r, body_z[0]], [ref0[0] + r, ref0[1] + r, body_z[1]])
         return core, observed
 
@@ -91,16 +91,23 @@ def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -
                             field=rf)
 
     def plan(start, goal, risk: RiskSnapshot, delta: float, margin: float) -> LocalPlanResult:
+        import dataclasses
+
         from drake_riskview import planning
 
-        lp = planning.plan_segment(
-            risk.grid, risk.alpha, start, goal, scenario.planning,
-            safe=risk.safe, proxy_radius=delta, region_margin=margin)
-        ok = lp.path is not None and len(lp.path) > 0 and str(lp.status).lower().endswith("ok")
-        if not ok:
-            return LocalPlanResult(ok=False, reason=lp.reason or str(lp.status))
-        path = np.asarray(lp.path, dtype=float)[:, :2]
-        a_path = risk.field.at(path)
+        cfg = dataclasses.replace(scenario.planning, region_margin=float(margin))
+        free = risk.observed_free if scenario.risk.unknown_is_unsafe else None
+        lp = planning.plan_segment(risk.alpha, risk.grid, np.asarray(start, float)[:2],
+                                   np.asarray(goal, float)[:2], cfg, observed_free=free,
+                                   proxy_radius=float(delta))
+        if not lp.ok or len(lp.waypoints) == 0:
+            return LocalPlanResult(ok=bool(lp.ok), path=np.asarray(start, float)[None, :2],
+                                   subgoal=lp.subgoal, is_proxy=bool(lp.is_proxy),
+                                   reason=f"{lp.status.value}: {lp.reason}") if lp.ok else \
+                LocalPlanResult(ok=False, reason=f"{lp.status.value}: {lp.reason}")
+        path = np.asarray(lp.waypoints, dtype=float)[:, :2]  # start excluded, last = subgoal
+        a_path = risk.field.at(path) if risk.field is not None else np.full(len(path), np.inf)
+        a_path = np.where(np.isfinite(a_path), a_path, np.where(a_path > 0, a_path, 0.0))
         mask = planning.forward_mask(path, a_path, scenario.planning.mask_beta1,
                                      scenario.planning.mask_beta2)
         return LocalPlanResult(ok=True, path=path, subgoal=np.asarray(lp.subgoal, float)[:2],
