@@ -104,7 +104,7 @@ class MappingConfig:
     views_per_step: int = 1  # views rendered per Adam step: the current one on every other step, then past ones in turn
     overlap_stride: int = 8  # pixels: subsampling of a keyframe's points for the overlap test
     overlap_depth_tolerance: float = 0.2  # metres: a point counts as seen by a past keyframe within this depth
-    frustum_margin: float = 1.3  # mapping renders skip splats outside this × the image half-angles
+    frustum_margin: float = 1.3  # mapping renders skip splats outside this × the image half-angles (<= 0: off)
     min_overlap: float = 0.05  # past keyframes seeing less than this fraction of the current points are skipped
     lr_means: float = 1e-3
     lr_scales: float = 5e-3
@@ -215,6 +215,9 @@ class LoopConfig:
     max_plans_per_waypoint: int = 30  # local plans for one reference waypoint before giving up
     max_wall_time: float = 0.0  # seconds of wall-clock time before stopping; 0 = no limit
     risk_margin_m: float = 1.0  # metres: the risk grid extends this far beyond the scene bounds
+    # Half-size (metres) of the square around the start assumed free in the observed space: the
+    # robot stands there and its forward camera cannot see the low layers right next to it.
+    start_free_half_size: float = 0.6
 
 
 @dataclass

@@ -109,7 +109,7 @@ def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: Ren
 
     means, scales, quats = gmap.means, gmap.scales(), gmap.quats
     op, col = gmap.opacities(), gmap.colors()
-    if frustum_margin is not None and len(gmap) > 0:
+    if frustum_margin is not None and frustum_margin > 0 and len(gmap) > 0:
         idx = torch.nonzero(frustum_mask(means, camera, X_WC, frustum_margin)).squeeze(1)
         means, scales, op, col = means[idx], scales[idx], op[idx], col[idx]
         quats = None if quats is None else quats[idx]
@@ -430,19 +430,37 @@ class SplatMapper:
         return gmap.remove(mask)
 
     def _update_prior(self, X_WC: torch.Tensor) -> None:
-        """map.fisher_prior += this view's full Fisher diagonal (DESIGN.md §2, issue 5)."""
+        """map.fisher_prior += this view's full Fisher diagonal (DESIGN.md §2, issue 5), computed
+        on the splats inside the widened frustum (the others get no information from this view)."""
         if not self.cfg.update_fisher_prior or len(self.map) == 0:
             return
         try:
             from drake_riskview.fisher import fisher_diagonal
         except ImportError:
             return  # fisher.py not available: the prior stays as it is
-        H = fisher_diagonal(self.map, self.camera, X_WC, param_set="full", cfg=self.render_cfg,
-                            depth_weight=self.cfg.depth_weight)
-        prior = self.map.fisher_prior
-        for k, v in H.items():
-            v = v.detach().to(self.map.means.dtype)
-            if k in prior and prior[k] is not None and prior[k].shape == v.shape:
-                prior[k] = prior[k] + v
-            else:
-                prior[k] = v.clone()
+        self.map.fisher_prior = add_view_to_prior(
+            self.map, self.camera, X_WC, self.render_cfg, self.cfg.depth_weight,
+            self.cfg.frustum_margin, fisher_diagonal,
+        )
+
+
+def add_view_to_prior(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: RenderConfig,
+                      depth_weight: float, frustum_margin: float | None, fisher_fn=None
+                      ) -> dict[str, torch.Tensor]:
+    """gmap.fisher_prior plus the full Fisher diagonal of the view X_WC [4, 4] (a new dict; every
+    block [N, d]). Only splats inside the frustum widened by `frustum_margin` are evaluated."""
+    if fisher_fn is None:
+        from drake_riskview.fisher import fisher_diagonal as fisher_fn
+    X = torch.as_tensor(X_WC, dtype=gmap.dtype)
+    if frustum_margin is not None and frustum_margin > 0:
+        idx = torch.nonzero(frustum_mask(gmap.means, camera, X, frustum_margin)).squeeze(1)
+    else:
+        idx = torch.arange(len(gmap))
+    prior = {k: v.clone() for k, v in gmap.fisher_prior.items()}
+    if idx.numel() == 0:
+        return prior
+    H = fisher_fn(gmap.select(idx), camera, X, param_set="full", cfg=render_cfg,
+                  depth_weight=depth_weight)
+    for k, v in H.items():
+        prior[k] = prior[k].index_add(0, idx, v.detach().to(prior[k].dtype))
+    return prior
