@@ -410,12 +410,15 @@ def scene_model_files(scenario: Scenario) -> list[Path]:
 
         return [Path(FindResourceOrThrow(OFFICE_URDF)), office_floor_sdf()]
     if sc.kind == "procedural":
-        key = f"seed{sc.seed}_{sc.procedural_size[0]:g}x{sc.procedural_size[1]:g}_r{sc.procedural_rooms}"
-        d = CACHE_DIR / "procedural" / key
+        if len(sc.procedural_size) != 2:
+            raise SceneError(f"scene.procedural_size must be [x, y] metres, got {sc.procedural_size}")
+        boxes = procedural_apartment_boxes(sc.seed, sc.procedural_size, sc.procedural_rooms)
+        # Keyed by the generated content, so a changed generator never reuses a stale cache.
+        key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
+        d = CACHE_DIR / "procedural" / f"seed{sc.seed}_{key}"
         sdf = d / "procedural.sdf"
         if not sdf.is_file():
-            write_box_world(d, "procedural",
-                            procedural_apartment_boxes(sc.seed, sc.procedural_size, sc.procedural_rooms))
+            write_box_world(d, "procedural", boxes)
         return [sdf]
     if sc.kind in ("mesh", "sdf"):
         path = resolve_path(scenario, sc.file)
