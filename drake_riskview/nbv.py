@@ -1,0 +1,471 @@
+"""Next-best view at a fixed position: the camera yaw (and optionally pitch) that maximises EIG.
+
+The objective EIG(ψ[, θ]) (eig.py) renders the Fisher diagonal of the view with the base at
+``p_WB`` and yaw ψ (fisher.py, at ``cfg.render_scale`` of the camera resolution) and is
+multimodal on S¹, so `select_view`
+
+1. evaluates a few starts: the nominal yaw and ``cfg.seeds`` more, evenly spaced on S¹ with it;
+2. refines the ``cfg.refine_top`` best by Riemannian gradient ascent on S¹ (× [−θ_max, θ_max]
+   for pitch): ψ ← wrap(ψ + t · g/|g|), the gradient g = ∂EIG/∂ψ by autodiff through the
+   renderer (``create_graph=True``), t from backtracking (halve until the step increases EIG,
+   so every accepted step is an ascent step; double after a success, capped at
+   ``cfg.step_size``), stopping when a step's relative gain falls below ``cfg.min_gain`` (the
+   paper's Theorem 1 rule) or t below ``cfg.min_step``;
+3. returns the best view evaluated.
+
+``cfg.minibatch > 0`` makes the ascent stochastic: each iteration scores a fresh random subset of
+the masked splats (scaled to the full count); the starts and each run's end point are scored on
+all masked splats. ``cfg.solver`` in {"snopt", "ipopt", "nlopt"} replaces step 2 by Drake's
+`MathematicalProgram` (the one Drake use here, imported lazily) with a torch-backed AutoDiffXd
+cost, on the angle (``cfg.mp_formulation = "angle"``) or on (c, s) with c² + s² = 1 ("circle").
+
+Baselines for the benchmarks: `nominal_view`, `random_view`, `sweep_view` (discrete argmax over
+n yaw bins, FisherRF-style) and `global_fisherrf_view` (sweep of the unmasked, unweighted
+FisherRF score).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from drake_riskview.camera import PinholeCamera, X_WC_torch
+from drake_riskview.config import NbvConfig, RenderConfig
+from drake_riskview.eig import FISHERRF, eig
+from drake_riskview.errors import ConfigError, InputError
+
+_SOLVERS = ("gradient", "snopt", "ipopt", "nlopt")
+
+
+@dataclass
+class NbvResult:
+    """The chosen view and how it was found.
+
+    yaw, pitch: radians (yaw wrapped to (−π, π]; pitch 0 unless optimised, positive looks down).
+    eig: EIG of the chosen view (masked, weighted, on all masked splats); nominal_eig: of the
+    nominal view. evaluations: Fisher/EIG evaluations spent. history: one dict per evaluation
+    (yaw, pitch, eig, kind in {"seed", "grad", "step", "trial", "final", "solver", "sweep"}, batch).
+    """
+
+    yaw: float
+    pitch: float
+    eig: float
+    nominal_eig: float
+    evaluations: int
+    history: list[dict] = field(default_factory=list)
+    method: str = "gradient"
+
+    @property
+    def gain_vs_nominal_pct(self) -> float:
+        """100 (eig − nominal_eig) / nominal_eig; 0 when the nominal EIG is 0."""
+        return 100.0 * (self.eig - self.nominal_eig) / self.nominal_eig if self.nominal_eig > 0 else 0.0
+
+
+def wrap_angle(a: float) -> float:
+    """An angle in radians wrapped to (−π, π]."""
+    w = math.remainder(float(a), 2.0 * math.pi)
+    return math.pi if w == -math.pi else w
+
+
+def _default_fisher():
+    from drake_riskview.fisher import fisher_diagonal  # renderer engineer's module
+
+    return fisher_diagonal
+
+
+class ViewObjective:
+    """EIG of the view from base position ``p_WB`` as a function of (yaw, pitch), with gradients.
+
+    Counts evaluations and remembers the best view scored on all masked splats.
+    """
+
+    def __init__(
+        self,
+        gmap,  # GaussianMap (splats.py)
+        p_WB,  # [2] metres, base position in W
+        camera: PinholeCamera,  # already at the NBV render resolution
+        X_BC: np.ndarray,  # [4, 4] camera mount in B
+        mask,  # [N] bool, splats that count
+        weights,  # [N] proximity weights
+        *,
+        lambda_c: float,
+        lambda_p: float,
+        param_set: str = "fast",
+        fisher_fn=None,
+        render_cfg: RenderConfig | None = None,
+        prior: dict | None = None,
+        use_pitch: bool = False,
+    ):
+        n = len(gmap)
+        self.gmap, self.camera, self.X_BC = gmap, camera, np.asarray(X_BC, dtype=float)
+        self.dtype = gmap.means.dtype
+        p = np.asarray(p_WB, dtype=float).reshape(-1)
+        if p.shape[0] not in (2, 3) or not np.all(np.isfinite(p)):
+            raise InputError(f"p_WB must be a finite [2] (x, y) metres, got {p_WB!r}")
+        if self.X_BC.shape != (4, 4):
+            raise InputError(f"X_BC must be a [4, 4] pose of the camera in the base, got {self.X_BC.shape}")
+        self.p_WB = torch.as_tensor(p[:2], dtype=self.dtype)
+        m = np.asarray(mask.cpu().numpy() if torch.is_tensor(mask) else mask)
+        if m.dtype != bool or m.shape != (n,):
+            raise InputError(f"mask must be a bool array of shape [{n}] (one per splat), got {m.shape} {m.dtype}")
+        w = np.asarray(weights.detach().cpu().numpy() if torch.is_tensor(weights) else weights, dtype=float)
+        if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise InputError(f"weights must be finite, non-negative, shape [{n}]; got shape {w.shape}")
+        self.mask = m
+        self.weights = torch.as_tensor(w, dtype=self.dtype)
+        self.lambda_c, self.lambda_p, self.param_set = float(lambda_c), float(lambda_p), param_set
+        self.fisher_fn = fisher_fn or _default_fisher()
+        self.render_cfg = render_cfg
+        self.prior = prior if prior is not None else getattr(gmap, "fisher_prior", None)
+        self.use_pitch = use_pitch
+        self.evaluations = 0
+        self.history: list[dict] = []
+        self.best: tuple[float, float, float] | None = None  # (eig, yaw, pitch) on all masked splats
+        self.masked_index = np.flatnonzero(m)
+
+    @property
+    def trivial(self) -> bool:
+        """True when EIG is identically 0 (no splat counts, or zero weights and λ_c = 0)."""
+        if self.masked_index.size == 0:
+            return True
+        return self.lambda_c == 0.0 and not bool(torch.any(self.weights[torch.as_tensor(self.masked_index)] > 0))
+
+    def _score(self, yaw: float, pitch: float, grad: bool, subset: np.ndarray | None, kind: str):
+        yaw_t = torch.tensor(float(yaw), dtype=self.dtype, requires_grad=grad)
+        pitch_t = torch.tensor(float(pitch), dtype=self.dtype, requires_grad=grad and self.use_pitch)
+        with torch.enable_grad():
+            X_WC = X_WC_torch(self.p_WB, yaw_t, self.X_BC, pitch_t if (self.use_pitch or pitch != 0.0) else None)
+            kwargs = {"param_set": self.param_set, "create_graph": grad}
+            if self.render_cfg is not None:
+                kwargs["cfg"] = self.render_cfg
+            H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
+            H = {k: _finite(v) for k, v in H.items()}
+            if subset is None:
+                mask, scale = self.mask, 1.0
+            else:
+                mask = np.zeros_like(self.mask)
+                mask[subset] = True
+                scale = self.masked_index.size / max(1, subset.size)
+            e = eig(H, self.prior, self.weights, self.lambda_c, self.lambda_p, mask) * scale
+            g = np.zeros(2)
+            if grad and e.requires_grad:
+                inputs = [yaw_t, pitch_t] if self.use_pitch else [yaw_t]
+                gs = torch.autograd.grad(e, inputs, allow_unused=True)
+                g[: len(gs)] = [0.0 if gi is None else float(gi) for gi in gs]
+        val = float(e.detach())
+        if not math.isfinite(val):
+            val = -math.inf
+        g = np.where(np.isfinite(g), g, 0.0)
+        self.evaluations += 1
+        self.history.append(
+            {"yaw": wrap_angle(yaw), "pitch": float(pitch), "eig": val, "kind": kind, "batch": subset is not None}
+        )
+        if subset is None and (self.best is None or val > self.best[0]):
+            self.best = (val, wrap_angle(yaw), float(pitch))
+        return val, g
+
+    def value(self, yaw: float, pitch: float = 0.0, *, subset=None, kind: str = "seed") -> float:
+        """EIG (float) of the view (yaw, pitch) radians."""
+        return self._score(yaw, pitch, False, subset, kind)[0]
+
+    def value_and_grad(self, yaw: float, pitch: float = 0.0, *, subset=None, kind: str = "step"):
+        """(EIG, [∂EIG/∂yaw, ∂EIG/∂pitch]) at (yaw, pitch); the pitch entry is 0 unless used."""
+        return self._score(yaw, pitch, True, subset, kind)
+
+
+def _finite(t: torch.Tensor) -> torch.Tensor:
+    # A degenerate splat (e.g. just past the near plane) must not poison the sum with NaN/inf.
+    return torch.where(torch.isfinite(t), t, torch.zeros_like(t))
+
+
+# ------------------------------------------------------------------------------------------------
+# The optimiser
+# ------------------------------------------------------------------------------------------------
+def _check_cfg(cfg: NbvConfig) -> None:
+    if cfg.solver not in _SOLVERS:
+        raise ConfigError(f"nbv.solver is {cfg.solver!r}; use one of {', '.join(_SOLVERS)}")
+    if cfg.mp_formulation not in ("angle", "circle"):
+        raise ConfigError(f"nbv.mp_formulation is {cfg.mp_formulation!r}; use angle or circle")
+    if cfg.seeds < 0 or cfg.refine_top < 1 or cfg.max_iterations < 0:
+        raise ConfigError("nbv.seeds must be >= 0, nbv.refine_top >= 1 and nbv.max_iterations >= 0")
+    if not (cfg.step_size > 0 and cfg.min_step > 0 and cfg.min_gain >= 0):
+        raise ConfigError("nbv.step_size and nbv.min_step must be positive radians, nbv.min_gain >= 0")
+    if not 0 <= cfg.pitch_limit < math.pi / 2:
+        raise ConfigError(f"nbv.pitch_limit must be in [0, pi/2) radians, got {cfg.pitch_limit}")
+
+
+def _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, render_cfg, prior,
+                    lambda_c=None, lambda_p=None, use_pitch=None):
+    cam = camera.scaled(cfg.render_scale) if cfg.render_scale != 1.0 else camera
+    return ViewObjective(
+        gmap, p_WB, cam, X_BC, mask, weights,
+        lambda_c=cfg.lambda_c if lambda_c is None else lambda_c,
+        lambda_p=cfg.lambda_p if lambda_p is None else lambda_p,
+        param_set=cfg.param_set, fisher_fn=fisher_fn, render_cfg=render_cfg, prior=prior,
+        use_pitch=cfg.optimize_pitch if use_pitch is None else use_pitch,
+    )
+
+
+def _retract(x: np.ndarray, cfg: NbvConfig) -> np.ndarray:
+    """Back onto S¹ (× [−θ, θ]): wrap the yaw, clip the pitch."""
+    y = x.copy()
+    y[0] = wrap_angle(y[0])
+    y[1] = float(np.clip(y[1], -cfg.pitch_limit, cfg.pitch_limit))
+    return y
+
+
+def _project_grad(x: np.ndarray, g: np.ndarray, cfg: NbvConfig, use_pitch: bool) -> np.ndarray:
+    """Tangent-space gradient: pitch component 0 when unused or pushing out of its bounds."""
+    g = g.copy()
+    if not use_pitch or (x[1] >= cfg.pitch_limit and g[1] > 0) or (x[1] <= -cfg.pitch_limit and g[1] < 0):
+        g[1] = 0.0
+    return g
+
+
+def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, rng: np.random.Generator) -> np.ndarray:
+    """Backtracking normalised-gradient ascent on S¹ (× pitch interval) from x0; returns the end point.
+
+    Trial points are scored without gradients (cheaper); the gradient is computed only at
+    accepted points, where the next step starts.
+    """
+    subset = _draw_subset(obj, cfg, rng)
+    x = x0.copy()
+    f, g = obj.value_and_grad(x[0], x[1], subset=subset, kind="step")
+    t = cfg.step_size
+    for _ in range(cfg.max_iterations):
+        g = _project_grad(x, g, cfg, obj.use_pitch)
+        gn = float(np.linalg.norm(g))
+        if gn == 0.0 or not math.isfinite(f):
+            break
+        d = g / gn
+        accepted = False
+        while t >= cfg.min_step:
+            xt = _retract(x + t * d, cfg)
+            ft = obj.value(xt[0], xt[1], subset=subset, kind="trial")
+            if ft > f + cfg.armijo * t * gn:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            break
+        obj.history[-1]["kind"] = "step"
+        gain = (ft - f) / max(abs(f), 1e-300)
+        x, f = xt, ft
+        if gain < cfg.min_gain:  # Theorem 1 rule: the last step gained (relatively) too little
+            break
+        t = min(2.0 * t, cfg.step_size)
+        if subset is not None:  # a fresh batch for the next iteration
+            subset = _draw_subset(obj, cfg, rng)
+        f, g = obj.value_and_grad(x[0], x[1], subset=subset, kind="grad")
+    return x
+
+
+def _draw_subset(obj: ViewObjective, cfg: NbvConfig, rng: np.random.Generator):
+    k = cfg.minibatch
+    if k <= 0 or k >= obj.masked_index.size:
+        return None
+    return rng.choice(obj.masked_index, size=k, replace=False)
+
+
+def _starts(nominal_yaw: float, cfg: NbvConfig) -> list[float]:
+    n = cfg.seeds + 1
+    return [wrap_angle(nominal_yaw + 2.0 * math.pi * k / n) for k in range(n)]
+
+
+def select_view(
+    gmap,  # GaussianMap
+    p_WB,  # [2] metres, base position in W
+    nominal_yaw: float,  # radians, e.g. the path heading
+    camera: PinholeCamera,  # full-resolution camera; rendered at cfg.render_scale
+    X_BC: np.ndarray,  # [4, 4] camera mount in B
+    mask,  # [N] bool, splats inside the forward mask
+    weights,  # [N] proximity weights (eig.proximity_weights)
+    cfg: NbvConfig | None = None,
+    *,
+    fisher_fn=None,  # fisher_diagonal-compatible callable (default drake_riskview.fisher)
+    render_cfg: RenderConfig | None = None,
+    prior: dict | None = None,  # override of gmap.fisher_prior
+) -> NbvResult:
+    """The next-best view at ``p_WB``: multi-start, then gradient ascent on S¹ (or a
+    MathematicalProgram solver), as configured by ``cfg`` (see the module docstring).
+
+    Degenerate inputs (empty map or mask, all weights 0 with λ_c = 0) return the nominal view
+    with EIG 0 and no evaluations.
+    """
+    cfg = cfg or NbvConfig()
+    _check_cfg(cfg)
+    obj = _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, render_cfg, prior)
+    nominal_yaw = wrap_angle(nominal_yaw)
+    if obj.trivial:
+        return NbvResult(nominal_yaw, 0.0, 0.0, 0.0, 0, [], cfg.solver)
+    rng = np.random.default_rng(cfg.seed)
+    starts = _starts(nominal_yaw, cfg)
+    vals = [obj.value(y, 0.0, kind="seed") for y in starts]
+    nominal_eig = vals[0]
+    # Best starts first; ties keep the earlier (nominal first) start.
+    order = sorted(range(len(starts)), key=lambda i: (-vals[i], i))[: cfg.refine_top]
+    for i in order:
+        x0 = np.array([starts[i], 0.0])
+        if cfg.solver == "gradient":
+            x = _ascend(obj, x0, cfg, rng)
+            if cfg.minibatch > 0:
+                obj.value(x[0], x[1], kind="final")
+        else:
+            _solve_mp(obj, x0, cfg)
+    e, yaw, pitch = obj.best
+    if e <= nominal_eig:  # never worse than the nominal view; ties keep it
+        e, yaw, pitch = nominal_eig, nominal_yaw, 0.0
+    return NbvResult(yaw, pitch, e, nominal_eig, obj.evaluations, obj.history, cfg.solver)
+
+
+# ------------------------------------------------------------------------------------------------
+# MathematicalProgram path
+# ------------------------------------------------------------------------------------------------
+def _solve_mp(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig) -> None:
+    """Maximise EIG from x0 with SNOPT / IPOPT / NLopt; the views it scores update ``obj.best``."""
+    from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+    from pydrake.solvers import IpoptSolver, MathematicalProgram, NloptSolver, SnoptSolver, SolverOptions
+
+    scale = 1.0 / max(abs(obj.best[0]) if obj.best else 1.0, 1e-12)  # cost of order 1 at the start
+    circle = cfg.mp_formulation == "circle"
+    cache: dict[tuple, tuple[float, np.ndarray]] = {}
+
+    def eval_at(yaw: float, pitch: float):
+        key = (round(yaw, 12), round(pitch, 12))
+        if key not in cache:
+            cache[key] = obj.value_and_grad(yaw, pitch, kind="solver")
+        return cache[key]
+
+    def unpack(z):
+        # z = [yaw(, pitch)] or [c, s(, pitch)] -> (yaw, pitch, d(yaw, pitch)/dz [2, len(z)])
+        J = np.zeros((2, len(z)))
+        if circle:
+            c, s = z[0], z[1]
+            r2 = max(c * c + s * s, 1e-12)
+            yaw = math.atan2(s, c)
+            J[0, 0], J[0, 1] = -s / r2, c / r2
+            k = 2
+        else:
+            yaw, k = z[0], 1
+            J[0, 0] = 1.0
+        pitch = z[k] if obj.use_pitch else 0.0
+        if obj.use_pitch:
+            J[1, k] = 1.0
+        return float(yaw), float(pitch), J
+
+    def cost(z):
+        if z.dtype == object:
+            zv = ExtractValue(z).reshape(-1)
+            dz = ExtractGradient(z)  # [len(z), n_derivatives]
+            yaw, pitch, J = unpack(zv)
+            f, g = eval_at(yaw, pitch)
+            grad = -scale * (g @ J) @ dz
+            return AutoDiffXd(-scale * f, grad)
+        yaw, pitch, _ = unpack(np.asarray(z, dtype=float))
+        return -scale * eval_at(yaw, pitch)[0]
+
+    prog = MathematicalProgram()
+    nz = (2 if circle else 1) + (1 if obj.use_pitch else 0)
+    z = prog.NewContinuousVariables(nz, "z")
+    prog.AddCost(cost, vars=z)
+    guess = []
+    if circle:
+        prog.AddConstraint(lambda v: np.array([v[0] * v[0] + v[1] * v[1]]), [1.0], [1.0], z[:2])
+        prog.AddBoundingBoxConstraint(-1.0, 1.0, z[:2])
+        guess += [math.cos(x0[0]), math.sin(x0[0])]
+    else:
+        prog.AddBoundingBoxConstraint(x0[0] - math.pi, x0[0] + math.pi, z[0])
+        guess += [x0[0]]
+    if obj.use_pitch:
+        prog.AddBoundingBoxConstraint(-cfg.pitch_limit, cfg.pitch_limit, z[-1])
+        guess += [x0[1]]
+    solver = {"snopt": SnoptSolver, "ipopt": IpoptSolver, "nlopt": NloptSolver}[cfg.solver]()
+    if not solver.available() or not solver.enabled():
+        raise ConfigError(f"nbv.solver {cfg.solver!r} is not available in this Drake build; use gradient")
+    opts = SolverOptions()
+    sid = solver.solver_id()
+    iters = max(1, cfg.max_iterations)
+    if cfg.solver == "snopt":
+        opts.SetOption(sid, "Major iterations limit", iters)
+        opts.SetOption(sid, "Major optimality tolerance", cfg.min_gain)
+    elif cfg.solver == "ipopt":
+        opts.SetOption(sid, "max_iter", iters)
+        opts.SetOption(sid, "tol", cfg.min_gain)
+        opts.SetOption(sid, "print_level", 0)
+    else:
+        opts.SetOption(sid, NloptSolver.MaxEvalName(), 2 * iters)
+        opts.SetOption(sid, NloptSolver.XAbsoluteToleranceName(), cfg.min_step)
+    solver.Solve(prog, np.array(guess), opts)  # the best scored view is kept in obj.best
+
+
+# ------------------------------------------------------------------------------------------------
+# Baselines
+# ------------------------------------------------------------------------------------------------
+def nominal_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *, fisher_fn=None,
+                 render_cfg=None, prior=None) -> NbvResult:
+    """The nominal view (e.g. heading along the path)."""
+    return _fixed_views(gmap, p_WB, [nominal_yaw], nominal_yaw, camera, X_BC, mask, weights, cfg,
+                        fisher_fn, render_cfg, prior, "nominal")
+
+
+def random_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *, seed: int = 0,
+                fisher_fn=None, render_cfg=None, prior=None) -> NbvResult:
+    """A uniformly random yaw (seeded)."""
+    yaw = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
+    return _fixed_views(gmap, p_WB, [yaw], nominal_yaw, camera, X_BC, mask, weights, cfg,
+                        fisher_fn, render_cfg, prior, "random")
+
+
+def sweep_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *, n_bins: int = 36,
+               fisher_fn=None, render_cfg=None, prior=None) -> NbvResult:
+    """Discrete argmax over ``n_bins`` yaws nominal + 2πk/n (FisherRF-style candidate sweep)."""
+    if n_bins < 1:
+        raise InputError(f"sweep_view: n_bins must be >= 1, got {n_bins}")
+    yaws = [nominal_yaw + 2.0 * math.pi * k / n_bins for k in range(n_bins)]
+    return _fixed_views(gmap, p_WB, yaws, nominal_yaw, camera, X_BC, mask, weights, cfg,
+                        fisher_fn, render_cfg, prior, f"sweep{n_bins}")
+
+
+def global_fisherrf_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *,
+                         n_bins: int = 36, fisher_fn=None, render_cfg=None, prior=None) -> NbvResult:
+    """FisherRF's global score (all splats, unit weights, λ_c = 0, λ_p = 1e-6) maximised over
+    ``n_bins`` yaws; the result's ``eig`` / ``nominal_eig`` are re-scored with *our* objective
+    (mask, weights, cfg's λ) so that baselines compare on one scale."""
+    cfg = cfg or NbvConfig()
+    n = len(gmap)
+    glob = _make_objective(gmap, p_WB, camera, X_BC, np.ones(n, bool), np.ones(n), cfg, fisher_fn,
+                           render_cfg, prior, FISHERRF.lambda_c, FISHERRF.lambda_p, use_pitch=False)
+    yaws = [wrap_angle(nominal_yaw + 2.0 * math.pi * k / n_bins) for k in range(n_bins)]
+    best_yaw, best = wrap_angle(nominal_yaw), -math.inf
+    if n > 0:
+        for y in yaws:
+            v = glob.value(y, kind="sweep")
+            if v > best:
+                best, best_yaw = v, y
+    res = _fixed_views(gmap, p_WB, [best_yaw], nominal_yaw, camera, X_BC, mask, weights, cfg,
+                       fisher_fn, render_cfg, prior, "global_fisherrf")
+    res.evaluations += glob.evaluations
+    res.history = glob.history + res.history
+    return res
+
+
+def _fixed_views(gmap, p_WB, yaws, nominal_yaw, camera, X_BC, mask, weights, cfg, fisher_fn,
+                 render_cfg, prior, method) -> NbvResult:
+    """Score the nominal view and the candidate ``yaws``; return the best candidate."""
+    cfg = cfg or NbvConfig()
+    obj = _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, render_cfg, prior,
+                          use_pitch=False)
+    nominal_yaw = wrap_angle(nominal_yaw)
+    yaws = [wrap_angle(y) for y in yaws]
+    if obj.trivial:
+        return NbvResult(yaws[0], 0.0, 0.0, 0.0, 0, [], method)
+    nominal_eig = obj.value(nominal_yaw, kind="seed")
+    best_yaw, best = nominal_yaw, -math.inf
+    for y in yaws:
+        v = nominal_eig if y == nominal_yaw else obj.value(y, kind="sweep")
+        if v > best:
+            best, best_yaw = v, y
+    return NbvResult(best_yaw, 0.0, best, nominal_eig, obj.evaluations, obj.history, method)
