@@ -20,6 +20,9 @@ Aerial mode keeps the full 3-D grid.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -56,6 +59,31 @@ def _check_splats(means, scales, opacities, quats):
     return means, scales, opacities, quats
 
 
+def alpha_cap(cfg: RiskConfig) -> float:
+    """The clamp on α in metres: RiskConfig.alpha_cap, or +inf when that is <= 0 (no cap)."""
+    return float(cfg.alpha_cap) if cfg.alpha_cap > 0 else np.inf
+
+
+def dominated(means: np.ndarray, sigma_lo: np.ndarray, sigma_hi: np.ndarray, k: float,
+              neighbours: int) -> np.ndarray:
+    """Splats that can never be the minimiser anywhere, [N] bool (exact, never a false positive).
+
+    Splat i is dominated by j when ‖μ_i − μ_j‖ ≤ k (σlo_j − σhi_i): then by the triangle inequality
+    ‖q − μ_j‖ − kσ_j ≤ ‖q − μ_i‖ − kσ_i for every q (σlo/σhi bound the directional σ; both equal
+    the isotropic σ). Only the `neighbours` nearest splats are tried as dominators; exact
+    duplicates keep the lowest index. Dropping them leaves α unchanged and shrinks the search.
+    """
+    n = len(means)
+    K = min(int(neighbours) + 1, n)
+    tree = cKDTree(means)
+    d, j = tree.query(means, k=K, workers=-1)  # includes i itself, which never dominates i
+    i = np.arange(n)[:, None]
+    margin = k * (sigma_lo[j] - sigma_hi[:, None])
+    strict = d < margin
+    tie = (d == margin) & ((d > 0) | (j < i))
+    return np.any(strict | tie, axis=1)
+
+
 class SplatSet:
     """The splats that count as obstacles, with the lifted KD-tree used by the exact search.
 
@@ -77,6 +105,13 @@ class SplatSet:
         self.cov = None
         if self.anisotropic:
             self.cov = covariance_np(scales, None if quats is None else quats[keep])
+        self.n_kept = len(self.means)
+        if len(self.means) > 1 and cfg.dominance_neighbours > 0:
+            smin = scales.min(axis=1) if self.anisotropic else self.sigma
+            live = ~dominated(self.means, smin, self.sigma, self.k, cfg.dominance_neighbours)
+            self.means, self.sigma = self.means[live], self.sigma[live]
+            if self.cov is not None:
+                self.cov = self.cov[live]
         self.S = float(self.sigma.max()) if len(self.sigma) else 0.0
         self.tree = None
         self.lift_b = self.k * (self.S - self.sigma)  # [n] 4th lifted coordinate, metres
@@ -118,51 +153,66 @@ class SplatSet:
         return a - self.k * directional_sigma(p[:, None, :], mu, self.cov[idx])
 
 
-def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, knn_start: int = 16, chunk: int = 32768,
-             workers: int = -1) -> np.ndarray:
-    """α at points p_WQ [M, 3] metres: the exact min over `splats` of AV@R, [M] metres (+inf if
-    there are no splats). See the module docstring for the bound."""
+def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, knn_start: int = 12, chunk: int = 32768,
+             cap: float = np.inf, workers: int = -1) -> np.ndarray:
+    """α at points p_WQ [M, 3] metres: the exact min over `splats` of AV@R, clamped to `cap`
+    metres (default +inf: no clamp; +inf also where there are no splats), [M] metres. A finite
+    cap bounds the search radius, which makes points far from every splat cheap. See the module
+    docstring for the bound."""
     p_WQ = np.asarray(p_WQ, dtype=float)
     M, n = len(p_WQ), len(splats)
     best = np.full(M, np.inf)
-    arg = np.zeros(M, dtype=np.int64)
+    arg = np.full(M, -1, dtype=np.int64)
     if n == 0 or M == 0:
-        return best
+        return np.minimum(best, cap)
     kS = splats.k * splats.S
+    ub = cap + kS if np.isfinite(cap) else np.inf  # lifted radius beyond which α ≥ cap
     todo = np.arange(M)
     K = max(1, min(int(knn_start), n))
-    while todo.size:
-        step = max(1, int(chunk) * 16 // K)
-        left = []
-        for s in range(0, todo.size, step):
-            sel = todo[s : s + step]
-            q = p_WQ[sel]
-            D, I = splats.tree.query(np.concatenate([q, np.zeros((len(q), 1))], axis=1), k=K,
-                                     workers=workers)
-            if K == 1:
-                D, I = D[:, None], I[:, None]
-            w = splats.avar_from_lifted(q, I, D)
-            j = w.argmin(axis=1)
-            b = w[np.arange(len(q)), j]
-            if K >= n:
-                best[sel], arg[sel] = b, I[np.arange(len(q)), j]
-                continue
-            done = b <= D[:, -1] - kS
-            best[sel[done]] = b[done]
-            arg[sel[done]] = I[np.nonzero(done)[0], j[done]]
-            left.append(sel[~done])
-        todo = np.concatenate(left) if left else np.zeros(0, dtype=int)
-        K = min(4 * K, n)
+    threads = (os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
+
+    def run(sel, K):
+        q = p_WQ[sel]
+        D, I = splats.tree.query(np.concatenate([q, np.zeros((len(q), 1))], axis=1), k=K,
+                                 distance_upper_bound=ub, workers=1)
+        if K == 1:
+            D, I = D[:, None], I[:, None]
+        missing = I >= n  # beyond the cap radius
+        w = splats.avar_from_lifted(q, np.where(missing, 0, I), np.where(missing, 0.0, D))
+        w[missing] = np.inf
+        j = w.argmin(axis=1)
+        rows = np.arange(len(q))
+        b = w[rows, j]
+        if K >= n:
+            done = np.ones(len(q), dtype=bool)
+        else:
+            done = b <= D[:, -1] - kS  # D = inf (fewer than K within ub): all candidates seen
+        ok = done & np.isfinite(b)
+        best[sel[ok]] = b[ok]
+        arg[sel[ok]] = I[rows[ok], j[ok]]
+        return sel[~done]
+
+    # Chunks run in threads (the KD query and most numpy kernels release the GIL).
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        while todo.size:
+            step = max(1, min(int(chunk) * 16 // K, -(-todo.size // (4 * threads))))
+            parts = [todo[s : s + step] for s in range(0, todo.size, step)]
+            left = list(pool.map(lambda sel, K=K: run(sel, K), parts))
+            todo = np.concatenate(left) if left else np.zeros(0, dtype=int)
+            K = min(4 * K, n)
     # Final values straight from the minimisers' means (not the lifted distances), so that they do
     # not depend on the lifting (S) and a local update reproduces a full recomputation bit for bit.
-    for s in range(0, M, int(chunk)):
-        best[s : s + chunk] = splats.avar_pairs(p_WQ[s : s + chunk], arg[s : s + chunk, None])[:, 0]
-    return best
+    found = np.nonzero(arg >= 0)[0]
+    for s in range(0, len(found), int(chunk)):
+        f = found[s : s + chunk]
+        best[f] = splats.avar_pairs(p_WQ[f], arg[f, None])[:, 0]
+    return np.minimum(best, cap)
 
 
 def alpha_bruteforce(p_WQ: np.ndarray, means, scales, opacities, cfg: RiskConfig, *, quats=None,
                      ground: bool = False, chunk_pairs: int = 4_000_000) -> np.ndarray:
-    """Reference α at points [M, 3]: the min over *all* kept splats, chunked dense numpy. [M] m."""
+    """Reference α at points [M, 3]: the min over *all* kept splats (chunked dense numpy, no
+    index, no pruning), clamped to alpha_cap(cfg). [M] metres."""
     means, scales, opacities, quats = _check_splats(means, scales, opacities, quats)
     keep = opacities >= cfg.min_opacity
     if ground:
@@ -172,12 +222,12 @@ def alpha_bruteforce(p_WQ: np.ndarray, means, scales, opacities, cfg: RiskConfig
     p_WQ = np.asarray(p_WQ, dtype=float)
     out = np.full(len(p_WQ), np.inf)
     if len(means) == 0:
-        return out
+        return np.minimum(out, alpha_cap(cfg))
     step = max(1, chunk_pairs // len(means))
     for s in range(0, len(p_WQ), step):
         out[s : s + step] = avar_point_splats(p_WQ[s : s + step], means, scales, cfg.epsilon,
                                               quats=quats, anisotropic=cfg.anisotropic).min(axis=1)
-    return out
+    return np.minimum(out, alpha_cap(cfg))
 
 
 def ground_grid(lower_xy, upper_xy, cfg: RiskConfig, body_z: tuple[float, float]) -> GridSpec:
@@ -242,7 +292,7 @@ class RiskField:
         quats [N,4] or None). Returns `values`."""
         self.splats = self._set_splats(means, scales, opacities, quats)
         self.alpha3 = min_avar(self._points, self.splats, knn_start=self.cfg.knn_start,
-                               chunk=self.cfg.chunk_points).reshape(self.grid3.shape)
+                               chunk=self.cfg.chunk_points, cap=alpha_cap(self.cfg)).reshape(self.grid3.shape)
         return self.values
 
     def update_region(self, lower, upper, means, scales, opacities, quats=None) -> int:
@@ -268,7 +318,7 @@ class RiskField:
         self.splats = new
         flat_alpha = flat_alpha.copy()
         flat_alpha[redo] = min_avar(self._points[redo], new, knn_start=self.cfg.knn_start,
-                                    chunk=self.cfg.chunk_points)
+                                    chunk=self.cfg.chunk_points, cap=alpha_cap(self.cfg))
         self.alpha3 = flat_alpha.reshape(self.grid3.shape)
         return int(redo.size)
 

@@ -142,3 +142,34 @@ def test_at_lookup_nearest_vertex_and_outside():
     rf.compute(np.array([[1.0, 1.0, 0.5]]), np.full((1, 1), 0.05), np.ones(1))
     v = rf.at(np.array([[0.52, 1.0], [5.0, 5.0]]))
     assert v[0] == pytest.approx(0.5 - 0.05 * 2.0627, abs=1e-3) and v[1] == -np.inf
+
+
+def test_dominance_pruning_is_exact_and_prunes():
+    rng = np.random.default_rng(11)
+    means, scales, opac, _ = random_map(rng, 3000)
+    means = np.concatenate([means, means[:10]])  # exact duplicates: one of each pair is kept
+    scales = np.concatenate([scales, scales[:10]])[:, :1]
+    opac = np.ones(len(means))
+    cfg = RiskConfig(mode="aerial", min_opacity=0.0)
+    sp = SplatSet(means, scales, opac, None, cfg, ground=False)
+    assert len(sp) < 0.8 * sp.n_kept  # dense walls: many splats can never be the minimiser
+    off = SplatSet(means, scales, opac, None, dataclasses.replace(cfg, dominance_neighbours=0), ground=False)
+    assert len(off) == len(means)
+    pts = rng.uniform([-0.5, -0.5, -0.2], [4.5, 3.5, 1.7], size=(3000, 3))
+    pts[:50] = means[:50]  # on the splats themselves
+    ref = avar_point_splats(pts, means, scales, cfg.epsilon).min(axis=1)
+    assert np.abs(min_avar(pts, sp) - ref).max() < 1e-9
+    assert np.abs(min_avar(pts, off) - ref).max() < 1e-9
+
+
+def test_cap_clamps_exactly():
+    rng = np.random.default_rng(12)
+    means, scales, opac, _ = random_map(rng, 500)
+    cfg = RiskConfig(mode="aerial", alpha_cap=0.3, grid_spacing=0.2)
+    grid = GridSpec.from_bounds([-1.0, -1.0, 0.0], [5.0, 4.0, 1.6], 0.2)
+    rf = RiskField(grid, cfg)
+    rf.compute(means, scales[:, :1], opac)
+    ref = np.minimum(alpha_bruteforce(rf.grid3.points(), means, scales[:, :1], opac,
+                                      dataclasses.replace(cfg, alpha_cap=0.0)), 0.3)
+    assert np.abs(rf.alpha3.reshape(-1) - ref).max() < 1e-9
+    assert (ref == 0.3).mean() > 0.2
