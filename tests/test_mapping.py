@@ -18,6 +18,18 @@ from drake_riskview import metrics_image as MI
 from drake_riskview.mapping import SplatMapper, add_view_to_prior, frustum_mask
 from drake_riskview.splats import GaussianMap
 
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Mapping runs many small ops; on a loaded 2-core machine two intra-op threads made it ~15x
+    slower (measured), so these tests run single-threaded and restore the setting afterwards."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 CAM = PinholeCamera.from_fov(32, 24, math.radians(60.0), 0.1, 8.0)
 X_BC = X_BC_from_mount([0.0, 0.0, 1.0])
 
