@@ -111,8 +111,8 @@ def main():
     t_brute = t_sub * len(pts) / len(sub)
 
     reps = 2 if args.quick else 3
-    a2, d2, e2, f2 = bench_astar(rng, (100, 100) if args.quick else (200, 200), 8, 40, reps)
-    a3, d3, e3, f3 = bench_astar(rng, (32, 32, 32) if args.quick else (64, 64, 64), 26, 60, reps)
+    a2, d2, e2, f2 = bench_astar(rng, (100, 100) if args.quick else (200, 200), 8, 80, reps)
+    a3, d3, e3, f3 = bench_astar(rng, (32, 32, 32) if args.quick else (64, 64, 64), 26, 400, reps)
     write_results(args.out, {
         "risk_field_s": t_field,
         "risk_field_bruteforce_s": t_brute,

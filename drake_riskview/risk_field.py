@@ -7,7 +7,11 @@ D_i ≤ a_i + b_i ≤ AV@R_i(q) + kS (also for the anisotropic σ² = nᵀΣn �
 the K lifted nearest neighbours, every other splat has AV@R ≥ D_K − kS; when the best exact value
 among the K is ≤ that bound the point is done, otherwise K grows (×4) for the remaining points.
 This ranks splats by distance *and* spread together, so on dense walls with mixed σ a handful of
-neighbours settles almost every point.
+neighbours settles almost every point. Before that, splats that can never be the minimiser
+(‖μ_i − μ_j‖ ≤ k(σ_j − σ_i) for some neighbour j, see `dominated`) are dropped exactly; on
+dense walls this removes about two thirds of them. Final values are recomputed from the
+minimiser's mean, so they are bit-identical however the minimiser was found.
+An optional cap (RiskConfig.alpha_cap > 0) clamps α from above and bounds the search radius.
 
 Values are metres; low = risky. Where no splat counts (empty map) α = +inf: "no known obstacle",
 which planning still filters through the observed space (an empty map is not a safe map).
