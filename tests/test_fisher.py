@@ -1,0 +1,130 @@
+"""Exact Fisher diagonal against a brute-force Jacobian of the dense renderer, the naive
+squared-sum against its own definition, and ∂(Fisher)/∂yaw against finite differences."""
+
+import math
+
+import pytest
+import torch
+
+from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose, X_WC_torch
+from drake_riskview.config import RenderConfig
+from drake_riskview.errors import InputError
+from drake_riskview.fisher import fisher_diagonal, naive_squared_sum
+from drake_riskview.render_dense import render_dense
+from drake_riskview.splats import GaussianMap
+
+F64 = torch.float64
+CAM = PinholeCamera.from_fov(20, 16, math.radians(60.0))
+X_BC = X_BC_from_mount([0.1, 0.0, 0.5])
+X0 = torch.tensor(X_WC_from_pose(0.0, 0.0, 0.3, X_BC))
+NAMES = ("means", "opacities", "colors", "log_scales")
+
+
+def tiny_map(kind="iso", n=25, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    means = X0[:3, 3] + 2.0 * X0[:3, 2] + 0.4 * torch.randn(n, 3, generator=g, dtype=F64)
+    width = 1 if kind == "iso" else 3
+    log_scales = torch.log(0.05 + 0.2 * torch.rand(n, width, generator=g, dtype=F64))
+    quats = torch.randn(n, 4, generator=g, dtype=F64) if kind == "rot" else None
+    return GaussianMap(means, log_scales, torch.randn(n, generator=g, dtype=F64),
+                       0.5 * torch.randn(n, 3, generator=g, dtype=F64), quats=quats)
+
+
+def brute_jacobians(gmap, depth_weight, cfg=RenderConfig()):
+    """Jacobians [P·3 + P, N, d] of (rgb, √w·depth) w.r.t. each block, by autograd on render_dense."""
+
+    def f(m, o, c, ls):
+        rgb, d, _ = render_dense(m, torch.exp(ls), gmap.quats, o[:, 0], c, CAM, X0,
+                                 background=cfg.background, sigma_extent=cfg.sigma_extent,
+                                 eps2d=cfg.eps2d, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha)
+        return torch.cat([rgb.reshape(-1), math.sqrt(depth_weight) * d.reshape(-1)])
+
+    inputs = (gmap.means, gmap.opacities()[:, None].detach(), gmap.colors().detach(), gmap.log_scales)
+    return dict(zip(NAMES, torch.autograd.functional.jacobian(f, inputs, vectorize=True, strategy="forward-mode")))
+
+
+@pytest.mark.parametrize("kind", ["iso", "axis", "rot"])
+@pytest.mark.parametrize("depth_weight", [1.0, 0.3])
+def test_matches_brute_force_jacobian(kind, depth_weight):
+    gmap = tiny_map(kind)
+    J = brute_jacobians(gmap, depth_weight)
+    full = fisher_diagonal(gmap, CAM, X0, param_set="full", depth_weight=depth_weight)
+    fast = fisher_diagonal(gmap, CAM, X0, param_set="fast", depth_weight=depth_weight)
+    assert set(full) == set(NAMES) and set(fast) == {"means", "opacities"}
+    for k in NAMES:
+        ref = (J[k] ** 2).sum(0)  # Σ over pixels and channels of squared per-pixel gradients
+        assert full[k].shape == gmap.fisher_prior[k].shape == ref.shape
+        assert ref.abs().max() > 0
+        rel = ((full[k] - ref).abs().max() / ref.abs().max()).item()
+        assert rel <= 1e-5, (k, rel)
+        if k in fast:
+            assert torch.allclose(fast[k], full[k], rtol=1e-12, atol=0)
+
+
+def test_differs_from_naive_squared_sum_which_matches_its_definition():
+    gmap = tiny_map("iso", seed=1)
+    J = brute_jacobians(gmap, 1.0)
+    P = CAM.width * CAM.height
+    naive = naive_squared_sum(gmap, CAM, X0, param_set="full")
+    exact = fisher_diagonal(gmap, CAM, X0, param_set="full")
+    for k in NAMES:
+        # rows: rgb pixel-major [P, 3] flattened, then depth [P]; sum over pixels per channel.
+        per_channel = torch.cat([J[k][: 3 * P].reshape(P, 3, *J[k].shape[1:]).sum(0),
+                                 J[k][3 * P:].sum(0, keepdim=True)])
+        ref = (per_channel ** 2).sum(0)
+        assert torch.allclose(naive[k], ref, rtol=1e-9, atol=1e-12), k
+    rel = (naive["means"] - exact["means"]).abs().max() / exact["means"].abs().max()
+    assert rel > 0.5  # badly wrong for means, as DESIGN.md says
+
+
+def test_create_graph_gives_yaw_derivative():
+    gmap = tiny_map("iso", seed=2)
+    w = torch.rand(len(gmap), 3, generator=torch.Generator().manual_seed(3), dtype=F64)
+
+    def objective(yaw, create_graph):
+        X = X_WC_torch(torch.zeros(2, dtype=F64), yaw, X_BC)
+        H = fisher_diagonal(gmap, CAM, X, param_set="full", create_graph=create_graph)
+        return (H["means"] * w).sum() + H["opacities"].sum() + H["log_scales"].sum() + H["colors"].sum()
+
+    y = torch.tensor(0.3, dtype=F64, requires_grad=True)
+    val = objective(y, True)
+    (g,) = torch.autograd.grad(val, y)
+    with torch.no_grad():
+        assert torch.allclose(objective(torch.tensor(0.3, dtype=F64), False), val.detach(), rtol=1e-12)
+    h = 1e-6
+    fd = (objective(torch.tensor(0.3 + h, dtype=F64), False) - objective(torch.tensor(0.3 - h, dtype=F64), False)) / (2 * h)
+    assert abs(g.item()) > 1.0
+    assert abs(g.item() - fd.item()) <= 1e-5 * abs(fd.item())
+
+
+def test_degenerate_inputs_are_zero_not_nan():
+    empty = GaussianMap.empty(dtype=F64)
+    H = fisher_diagonal(empty, CAM, X0, param_set="full")
+    assert all(v.shape[0] == 0 for v in H.values())
+    behind = tiny_map("iso", seed=4)
+    behind.means = X0[:3, 3] - 2.0 * X0[:3, 2] + 0.1 * torch.randn(len(behind), 3, dtype=F64)
+    for fn in (fisher_diagonal, naive_squared_sum):
+        H = fn(behind, CAM, X0, param_set="full")
+        assert all(torch.equal(v, torch.zeros_like(v)) for v in H.values())
+    # A camera inside a splat: finite.
+    inside = tiny_map("iso", seed=5)
+    inside.means[0] = X0[:3, 3] + 0.2 * X0[:3, 2]
+    inside.log_scales[0] = math.log(0.5)
+    H = fisher_diagonal(inside, CAM, X0, param_set="full")
+    assert all(torch.isfinite(v).all() for v in H.values())
+
+
+def test_bad_arguments():
+    gmap = tiny_map()
+    with pytest.raises(InputError, match="param_set"):
+        fisher_diagonal(gmap, CAM, X0, param_set="everything")
+    with pytest.raises(InputError, match="depth_weight"):
+        fisher_diagonal(gmap, CAM, X0, depth_weight=-1.0)
+
+
+def test_float32_matches_float64():
+    gmap = tiny_map("iso", n=40, seed=6)
+    a = fisher_diagonal(gmap, CAM, X0, param_set="full")
+    b = fisher_diagonal(gmap.to(dtype=torch.float32), CAM, X0.float(), param_set="full")
+    for k in NAMES:
+        assert ((a[k] - b[k].double()).abs().max() / a[k].abs().max()) < 1e-3, k
