@@ -1,0 +1,207 @@
+"""GaussianMap operations and the standard 3DGS .ply format: bit-exact round trips, the layout
+checked by an independent numpy reader, ascii input, and clear errors for bad files."""
+
+import numpy as np
+import pytest
+import torch
+
+from drake_riskview.errors import InputError, MapFileError
+from drake_riskview.splats import SH_C0, GaussianMap, load_ply, random_room_map, save_ply
+
+
+def make_map(kind="iso", n=50, k=3, seed=0) -> GaussianMap:
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    width = 1 if kind == "iso" else 3
+    quats = r(n, 4) if kind == "rot" else None
+    return GaussianMap(r(n, 3), r(n, width) - 3.0, r(n), r(n, 3), r(n, k, 3), quats)
+
+
+def assert_maps_equal(a: GaussianMap, b: GaussianMap):
+    for name in ("means", "log_scales", "opacity_logits", "sh0", "sh_rest"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    assert (a.quats is None) == (b.quats is None)
+    if a.quats is not None:
+        assert torch.equal(a.quats, b.quats)
+
+
+@pytest.mark.parametrize("kind,k", [("iso", 0), ("iso", 3), ("axis", 0), ("rot", 15)])
+def test_ply_round_trip_is_bit_exact(tmp_path, kind, k):
+    gmap = make_map(kind, k=k)
+    p1, p2 = tmp_path / "a.ply", tmp_path / "b.ply"
+    save_ply(gmap, p1)
+    back = load_ply(p1)
+    assert_maps_equal(gmap, back)
+    assert back.isotropic == (kind == "iso")
+    save_ply(back, p2)
+    assert p1.read_bytes() == p2.read_bytes()
+
+
+def test_ply_layout_with_independent_reader(tmp_path):
+    """Parse the header and body with plain numpy and check the 3DGS conventions."""
+    gmap = make_map("rot", n=7, k=3)
+    path = tmp_path / "m.ply"
+    save_ply(gmap, path)
+    raw = path.read_bytes()
+    head, body = raw.split(b"end_header\n", 1)
+    lines = head.decode().splitlines()
+    assert lines[:2] == ["ply", "format binary_little_endian 1.0"]
+    names = [ln.split()[2] for ln in lines if ln.startswith("property")]
+    assert all(ln.split()[1] == "float" for ln in lines if ln.startswith("property"))
+    expected = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+    expected += [f"f_rest_{i}" for i in range(9)]
+    expected += ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert names == expected
+    arr = np.frombuffer(body, dtype=np.dtype([(m, "<f4") for m in names]))
+    assert arr.shape == (7,)
+    np.testing.assert_array_equal(arr["opacity"], gmap.opacity_logits.numpy())  # a logit
+    np.testing.assert_array_equal(arr["scale_2"], gmap.log_scales[:, 2].numpy())  # a log
+    np.testing.assert_array_equal(arr["rot_0"], gmap.quats[:, 0].numpy())  # w first
+    # f_rest is channel-major: the K coefficients of red first.
+    np.testing.assert_array_equal(arr["f_rest_1"], gmap.sh_rest[:, 1, 0].numpy())
+    np.testing.assert_array_equal(arr["f_rest_3"], gmap.sh_rest[:, 0, 1].numpy())
+
+
+def test_isotropic_written_as_three_equal_scales_and_identity(tmp_path):
+    gmap = make_map("iso", n=5, k=0)
+    save_ply(gmap, tmp_path / "i.ply")
+    raw = (tmp_path / "i.ply").read_bytes()
+    body = raw.split(b"end_header\n", 1)[1]
+    arr = np.frombuffer(body, dtype="<f4").reshape(5, -1)
+    np.testing.assert_array_equal(arr[:, -7], arr[:, -6])
+    np.testing.assert_array_equal(arr[:, -4:], np.tile([1, 0, 0, 0], (5, 1)))
+
+
+def _write_ply(path, names, rows, fmt="binary_little_endian", ptype="float", count=None, body=None):
+    count = len(rows) if count is None else count
+    head = f"ply\nformat {fmt} 1.0\nelement vertex {count}\n"
+    head += "".join(f"property {ptype} {m}\n" for m in names) + "end_header\n"
+    if body is None:
+        if fmt == "ascii":
+            body = "".join(" ".join(repr(float(v)) for v in r) + "\n" for r in rows).encode()
+        else:
+            end = "<" if fmt == "binary_little_endian" else ">"
+            body = np.asarray(rows, dtype=end + {"float": "f4", "double": "f8"}[ptype]).tobytes()
+    path.write_bytes(head.encode() + body)
+
+
+NAMES = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
+         "rot_0", "rot_1", "rot_2", "rot_3"]
+ROWS = [[0.5, 1.0, 2.0, 0.1, 0.2, 0.3, 0.4, -3.0, -2.5, -2.0, 0.9, 0.1, 0.0, 0.0],
+        [1.5, 0.0, 1.0, -0.1, 0.0, 0.5, -1.0, -3.0, -3.0, -3.0, 1.0, 0.0, 0.0, 0.0]]
+
+
+@pytest.mark.parametrize("fmt,ptype", [("ascii", "float"), ("binary_big_endian", "double"),
+                                       ("binary_little_endian", "double")])
+def test_reads_other_encodings_and_property_orders(tmp_path, fmt, ptype):
+    order = NAMES[::-1] + ["red"]  # any property order, extra properties ignored
+    rows = [[dict(zip(NAMES, r)).get(m, 7.0) for m in order] for r in ROWS]
+    _write_ply(tmp_path / "o.ply", order, rows, fmt=fmt, ptype=ptype)
+    gmap = load_ply(tmp_path / "o.ply")
+    ref = torch.tensor(ROWS, dtype=torch.float32)
+    assert torch.equal(gmap.means, ref[:, :3])
+    assert torch.equal(gmap.opacity_logits, ref[:, 6])
+    assert torch.equal(gmap.log_scales, ref[:, 7:10])
+    assert torch.equal(gmap.quats, ref[:, 10:14])
+    assert gmap.sh_rest.shape == (2, 0, 3)
+
+
+def test_bad_files_raise_map_file_error(tmp_path):
+    good = tmp_path / "good.ply"
+    save_ply(make_map("iso", n=10), good)
+    raw = good.read_bytes()
+    cases = {
+        "missing.ply": None,
+        "empty.ply": b"",
+        "notply.ply": b"solid cube\nfacet normal 0 0 1\n",
+        "truncated.ply": raw[:-5],
+        "noheaderend.ply": raw[:60],
+        "badformat.ply": raw.replace(b"binary_little_endian", b"binary_middle_endian"),
+        "badcount.ply": raw.replace(b"element vertex 10", b"element vertex ten"),
+    }
+    for name, data in cases.items():
+        if data is not None:
+            (tmp_path / name).write_bytes(data)
+        with pytest.raises(MapFileError, match=name.split(".")[0] if name == "missing.ply" else "ply"):
+            load_ply(tmp_path / name)
+    _write_ply(tmp_path / "noopacity.ply", NAMES[:6], [r[:6] for r in ROWS])
+    with pytest.raises(MapFileError, match="opacity"):
+        load_ply(tmp_path / "noopacity.ply")
+    rows = [list(r) for r in ROWS]
+    rows[1][0] = float("nan")
+    _write_ply(tmp_path / "nan.ply", NAMES, rows)
+    with pytest.raises(MapFileError, match="non-finite"):
+        load_ply(tmp_path / "nan.ply")
+    _write_ply(tmp_path / "short.ply", NAMES, ROWS, fmt="ascii", count=3)
+    with pytest.raises(MapFileError, match="truncated"):
+        load_ply(tmp_path / "short.ply")
+
+
+def test_empty_map_round_trip(tmp_path):
+    save_ply(GaussianMap.empty(), tmp_path / "e.ply")
+    back = load_ply(tmp_path / "e.ply")
+    assert len(back) == 0 and back.isotropic
+
+
+def test_activations_and_from_activated():
+    gmap = make_map("iso", n=20)
+    assert torch.allclose(gmap.colors(), torch.clamp(0.5 + SH_C0 * gmap.sh0, 0, 1))
+    assert torch.allclose(gmap.opacities(), torch.sigmoid(gmap.opacity_logits))
+    rgb = torch.rand(20, 3, dtype=torch.float64) * 0.9 + 0.05
+    o = torch.rand(20, dtype=torch.float64) * 0.9 + 0.05
+    s = torch.rand(20, 1, dtype=torch.float64) + 0.01
+    m = GaussianMap.from_activated(torch.zeros(20, 3, dtype=torch.float64), s, o, rgb)
+    assert torch.allclose(m.colors(), rgb) and torch.allclose(m.opacities(), o)
+    assert torch.allclose(m.scales(), s)
+
+
+def test_select_remove_add_keep_prior_aligned():
+    a = make_map("iso", n=6, k=0)
+    a.fisher_prior["means"] = torch.arange(18.0).reshape(6, 3)
+    a.fisher_prior["opacities"] = torch.arange(6.0)[:, None]
+    mask = torch.tensor([True, False, True, False, False, True])
+    s = a.select(mask)
+    assert len(s) == 3 and torch.equal(s.means, a.means[mask])
+    assert torch.equal(s.fisher_prior["opacities"][:, 0], torch.tensor([0.0, 2.0, 5.0]))
+    r = a.remove(mask)
+    assert torch.equal(r.fisher_prior["means"], a.fisher_prior["means"][~mask])
+    b = make_map("iso", n=4, k=3, seed=1)
+    c = a.add(b)
+    assert len(c) == 10 and c.sh_rest.shape == (10, 3, 3)
+    assert torch.equal(c.sh_rest[:6], torch.zeros(6, 3, 3)) and torch.equal(c.sh_rest[6:], b.sh_rest)
+    assert torch.equal(c.fisher_prior["means"][:6], a.fisher_prior["means"])
+    assert torch.equal(c.fisher_prior["means"][6:], torch.zeros(4, 3))  # new splats: zero prior
+    with pytest.raises(InputError, match="isotropic"):
+        a.add(make_map("axis", n=2))
+    with pytest.raises(InputError, match="mask"):
+        a.select(torch.ones(5, dtype=torch.bool))
+    # Rotated + axis-aligned: identity rotations fill in.
+    d = make_map("rot", n=2).add(make_map("axis", n=3))
+    assert torch.equal(d.quats[2:], torch.tensor([[1.0, 0, 0, 0]] * 3))
+
+
+def test_clone_and_to_are_independent_copies():
+    a = make_map("rot", n=5)
+    b = a.clone()
+    b.means += 1.0
+    b.fisher_prior["means"] += 1.0
+    assert not torch.equal(a.means, b.means) and torch.equal(a.fisher_prior["means"], torch.zeros(5, 3))
+    d = a.to(dtype=torch.float64)
+    assert d.dtype == torch.float64 and d.quats.dtype == torch.float64
+    assert d.fisher_prior["log_scales"].dtype == torch.float64
+    assert repr(a).startswith("GaussianMap(N=5")
+
+
+def test_constructor_validates_shapes():
+    with pytest.raises(InputError, match="sh0"):
+        GaussianMap(torch.zeros(3, 3), torch.zeros(3, 1), torch.zeros(3), torch.zeros(2, 3))
+    with pytest.raises(InputError, match="isotropic"):
+        GaussianMap(torch.zeros(3, 3), torch.zeros(3, 1), torch.zeros(3), torch.zeros(3, 3), quats=torch.zeros(3, 4))
+
+
+def test_random_room_map_lies_on_the_walls():
+    m = random_room_map(500, room_size=(4.0, 3.0, 2.0), seed=3)
+    p = m.means.double()
+    L = torch.tensor([4.0, 3.0, 2.0], dtype=torch.float64)
+    on_wall = ((p.abs() < 1e-5) | ((p - L).abs() < 1e-5)).any(1)
+    assert on_wall.all() and (p >= -1e-5).all() and (p <= L + 1e-5).all()
