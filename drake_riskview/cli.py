@@ -144,6 +144,19 @@ def cmd_run(args) -> int:
         return 2
     out_dir = Path(args.out) if args.out else Path("runs") / scenario.name
     out_dir.mkdir(parents=True, exist_ok=True)
+    if not args.drive_only:  # the closed loop (Algorithm 1); its report writer never raises
+        from drake_riskview.loop import run_scenario
+
+        m = run_scenario(scenario, out_dir, meshcat=args.meshcat, progress=not args.no_progress)
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        print(f"{m.get('status')}: {m.get('reason')}\n  goal reached {m.get('goal_reached')}, "
+              f"collisions {m.get('collisions')}, min clearance {fmt(m.get('min_clearance_m'))} m\n"
+              f"  path {fmt(m.get('path_length_m'))} m vs shortest {fmt(m.get('shortest_path_length_m'))} m; "
+              f"AV@R safety mean {fmt(m.get('safety_avar_mean_m'))} m vs shortest "
+              f"{fmt(m.get('shortest_safety_avar_mean_m'))} m; wall {m['wall_time_s']:.1f} s",
+              file=sys.stderr)
+        print(out_dir.resolve())
+        return 0 if m.get("status") == "goal_reached" else 1
     _status(out_dir, "running", scenario=scenario.name)
     t0 = time.perf_counter()
     try:
@@ -176,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default: runs/<scenario name>)")
     r.add_argument("--frames", type=int, default=4, help="number of RGB/depth frames to save")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--meshcat", action="store_true", help="live Meshcat view + meshcat.html")
+    r.add_argument("--drive-only", action="store_true",
+                   help="only drive along the reference path and save frames (no closed loop)")
     r.set_defaults(func=cmd_run)
     return p
 
