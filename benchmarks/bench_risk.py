@@ -21,11 +21,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks._common import best_time, parse_args, write_results  # noqa: E402
-from drake_riskview.config import RiskConfig  # noqa: E402
-from drake_riskview.grid import GridSpec  # noqa: E402
-from drake_riskview.planning import astar, grid_graph  # noqa: E402
-from drake_riskview.risk_field import RiskField, alpha_bruteforce  # noqa: E402
+from benchmarks._common import best_time, parse_args, write_results
+from drake_riskview.config import RiskConfig
+from drake_riskview.grid import GridSpec
+from drake_riskview.planning import astar, grid_graph
+from drake_riskview.risk_field import RiskField, alpha_bruteforce
 
 
 def room_splats(rng, n, size=(10.0, 10.0, 2.5), n_boxes=12):

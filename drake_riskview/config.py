@@ -147,6 +147,7 @@ class RiskConfig:
     # Observed space (2-D projection over body heights): a column is free when none of its
     # layers is occupied and at least this fraction of them has been observed free.
     column_free_fraction: float = 0.5
+    observe_stride: int = 1  # observed space: carve every stride-th pixel (rows and columns)
 
 
 @dataclass

@@ -69,7 +69,9 @@ def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
         t_c = np.concatenate(ts)
         ax_c = np.concatenate(axes)
         sg_c = np.concatenate(signs)
-        order = np.lexsort((t_c, ray_c))
+        # Sort by (ray, t) with one float key (t in (0, 1]): crossings closer than ~1e-11 in t,
+        # i.e. a ray through a cell edge to within ~1e-11 m, may swap (either order is valid).
+        order = np.argsort(ray_c + 0.5 * t_c)
         ray_c, ax_c, sg_c, t_c = ray_c[order], ax_c[order], sg_c[order], t_c[order]
         step = np.zeros((len(ray_c), 3), dtype=np.int64)
         step[np.arange(len(ray_c)), ax_c] = sg_c
@@ -83,15 +85,19 @@ def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
         ray_c = np.zeros(0, dtype=np.int64)
         t_c = np.zeros(0)
         cells_c = np.zeros((0, 3), dtype=np.int64)
-    # Interleave each ray's start cell before its crossings; entry parameter of each visited cell.
-    ray_all = np.concatenate([np.arange(R), ray_c])
-    cell_all = np.concatenate([np.broadcast_to(i0, (R, 3)), cells_c])
-    t_in = np.concatenate([np.zeros(R), t_c])
-    pos = np.concatenate([np.full(R, -1), np.arange(len(ray_c))])
-    order = np.lexsort((pos, ray_all))
-    ray_all, cell_all, t_in = ray_all[order], cell_all[order], t_in[order]
-    last = np.zeros(len(ray_all), dtype=bool)
-    last[np.cumsum(n_cross + 1) - 1] = True
+    # Each ray's start cell, then its crossings in order: ray r occupies [first_r, first_r + n_r].
+    T = int(R + len(ray_c))
+    first_out = np.cumsum(n_cross + 1) - (n_cross + 1)
+    ray_all = np.repeat(np.arange(R), n_cross + 1)
+    cell_all = np.empty((T, 3), dtype=np.int64)
+    t_in = np.empty(T)
+    cell_all[first_out] = i0
+    t_in[first_out] = 0.0
+    at = np.arange(len(ray_c)) + ray_c + 1  # crossing m goes after its ray's start and m's predecessors
+    cell_all[at] = cells_c
+    t_in[at] = t_c
+    last = np.zeros(T, dtype=bool)
+    last[first_out + n_cross] = True
     # A segment starting exactly on a cell face spends zero length in the start cell: drop it
     # (the face-crossing at t = 0 already moved into the right cell).
     t_out = np.append(t_in[1:], 1.0)
@@ -124,7 +130,7 @@ class ObservedSpace:
 
     def integrate(self, depth: np.ndarray, camera: PinholeCamera, X_WC: np.ndarray) -> int:
         """Carve one depth image (depth [H, W] metres along the optical axis; X_WC [4, 4] camera
-        pose in W). Returns the number of rays used."""
+        pose in W), every RiskConfig.observe_stride-th pixel. Returns the number of rays used."""
         depth = np.asarray(depth, dtype=float)
         if depth.shape != (camera.height, camera.width):
             raise InputError(f"depth image is {depth.shape}, the camera is "
@@ -132,7 +138,10 @@ class ObservedSpace:
         X_WC = np.asarray(X_WC, dtype=float)
         if X_WC.shape != (4, 4) or not np.all(np.isfinite(X_WC)):
             raise InputError("X_WC must be a finite 4x4 homogeneous transform (camera pose in W)")
-        z = depth.reshape(-1)
+        stride = max(1, int(self.cfg.observe_stride))
+        keep_px = np.zeros(depth.shape, dtype=bool)
+        keep_px[::stride, ::stride] = True
+        z = np.where(keep_px, depth, np.nan).reshape(-1)
         beyond = (z == np.inf) | (np.isfinite(z) & (z > camera.far))
         hit = np.isfinite(z) & (z >= camera.near) & (z <= camera.far)
         use = hit | beyond

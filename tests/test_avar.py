@@ -7,7 +7,11 @@ import pytest
 from scipy import integrate, stats
 
 from drake_riskview.avar import (
-    avar_isotropic, avar_point_splats, covariance_np, k_factor, quat_to_rotmat_np,
+    avar_isotropic,
+    avar_point_splats,
+    covariance_np,
+    k_factor,
+    quat_to_rotmat_np,
 )
 from drake_riskview.errors import InputError
 

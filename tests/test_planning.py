@@ -12,7 +12,13 @@ from drake_riskview.config import PlanningConfig
 from drake_riskview.errors import InputError
 from drake_riskview.grid import GridSpec
 from drake_riskview.planning import (
-    PlanStatus, astar, extract_waypoints, forward_mask, grid_graph, neighbour_offsets, plan_segment,
+    PlanStatus,
+    astar,
+    extract_waypoints,
+    forward_mask,
+    grid_graph,
+    neighbour_offsets,
+    plan_segment,
     proxy_radius_for_retry,
 )
 
