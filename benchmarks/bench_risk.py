@@ -88,7 +88,7 @@ def bench_astar(rng, shape, conn, n_boxes, repeats):
     out = {}
     t_a = best_time(lambda: out.setdefault("r", astar(free, s, t, 0.1, conn)), repeats)
     t_d = best_time(lambda: dijkstra(G, indices=0), repeats)
-    idx, cost, expansions, _ = out["r"]
+    _, cost, expansions, _ = out["r"]
     assert abs(cost - d[-1]) < 1e-9, (cost, d[-1])
     return t_a, t_d, expansions, int(free.sum())
 

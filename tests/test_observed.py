@@ -122,3 +122,14 @@ def test_bad_inputs_raise():
         obs.integrate(np.ones((3, 4)), cam, np.full((4, 4), np.nan))
     with pytest.raises(InputError, match="3-D"):
         ObservedSpace(GridSpec((0.0, 0.0), 0.1, (3, 3)))
+
+
+def test_stride_uses_every_other_pixel(rng):
+    cam = PinholeCamera.from_fov(16, 12, 1.0, near=0.1, far=3.0)
+    X_WC = X_WC_from_pose(0.1, -0.05, 0.3, X_BC_from_mount([0.1, 0.0, 0.6], 0.1))
+    depth = rng.uniform(0.5, 2.5, size=(12, 16))
+    sub = np.full_like(depth, np.nan)
+    sub[::2, ::2] = depth[::2, ::2]
+    a, b = ObservedSpace(GRID, RiskConfig(observe_stride=2)), ObservedSpace(GRID)
+    assert a.integrate(depth, cam, X_WC) == 48 == b.integrate(sub, cam, X_WC)
+    assert np.array_equal(a.free_count, b.free_count) and np.array_equal(a.hit_count, b.hit_count)

@@ -193,3 +193,28 @@ def test_forward_mask_contains_and_select(rng):
     assert np.array_equal(m2.contains(pts), ref2)
     with pytest.raises(InputError):
         forward_mask(path, np.array([np.nan, 0.0]), 1.5, 1.0)
+
+
+def test_ground_pipeline_wall_with_door():
+    """Splats on a wall with a door -> ground risk field -> plan through the door."""
+    from drake_riskview.config import RiskConfig
+    from drake_riskview.risk_field import RiskField, ground_grid
+
+    rng = np.random.default_rng(2)
+    y = rng.uniform(0.0, 4.0, 4000)
+    z = rng.uniform(0.0, 1.5, 4000)
+    keep = np.abs(y - 3.0) > 0.6  # a 1.2 m door around y = 3
+    means = np.stack([np.full(keep.sum(), 3.0), y[keep], z[keep]], axis=1)
+    scales = rng.uniform(0.02, 0.1, size=(len(means), 1))
+    rcfg = RiskConfig(mode="ground", grid_spacing=0.1)
+    body = (0.1, 1.2)
+    rf = RiskField(ground_grid([0.0, 0.0], [6.0, 4.0], rcfg, body), rcfg, body_z=body)
+    alpha = rf.compute(means, scales, np.ones(len(means)))
+    plan = plan_segment(alpha, rf.planning_grid, [1.0, 1.0], [5.0, 1.0], CFG)
+    assert plan.status is PlanStatus.OK
+    assert np.all(rf.at(plan.path) >= CFG.gamma)
+    crossing = plan.path[np.argmin(np.abs(plan.path[:, 0] - 3.0))]
+    assert abs(crossing[1] - 3.0) < 0.6
+    mask = forward_mask(plan.waypoints, rf.at(plan.waypoints), 1.5, 1.0)
+    sel = mask.select(means)
+    assert len(sel) > 0 and np.all(mask.contains(means[sel]))
