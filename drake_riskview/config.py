@@ -96,10 +96,10 @@ class RenderConfig:
 class MappingConfig:
     """Online Gaussian-splat mapping from RGB-D keyframes (mapping.py)."""
 
-    seed_stride: int = 4  # pixels: back-project every stride-th pixel to seed splats
+    seed_stride: int = 3  # pixels: back-project every stride-th pixel to seed splats
     init_scale_factor: float = 0.6  # initial σ as a fraction of the seed spacing (stride pixels at depth)
     depth_weight: float = 1.0  # ψ in L = L1(C) + ψ L1(D)
-    iterations_per_keyframe: int = 30
+    iterations_per_keyframe: int = 20
     window: int = 4  # keyframes optimised together (current + overlapping past ones)
     views_per_step: int = 1  # views rendered per Adam step: the current one on every other step, then past ones in turn
     overlap_stride: int = 8  # pixels: subsampling of a keyframe's points for the overlap test
@@ -109,7 +109,7 @@ class MappingConfig:
     lr_means: float = 1e-3
     lr_scales: float = 5e-3
     lr_opacities: float = 5e-2
-    lr_colors: float = 2.5e-2
+    lr_colors: float = 5e-2
     init_opacity: float = 0.9
     densify_alpha: float = 0.5  # add splats where rendered alpha is below this
     densify_depth_error: float = 0.1  # metres: or where depth is off by more than this
@@ -194,6 +194,9 @@ class NbvConfig:
     max_iterations: int = 10
     min_gain: float = 1e-3  # early stop: relative EIG gain of a step below this
     mp_formulation: str = "angle"  # MathematicalProgram solvers: "angle" (ψ) or "circle" ((c, s), c²+s²=1)
+    # Splats outside this multiple of the view frustum (centre direction, as gsplat's 1.3) are
+    # left out of the NBV Fisher; <= 0 keeps every splat in front of the near plane.
+    guard_band: float = 1.3
     minibatch: int = 0  # 0 = all masked splats; else a random subset of this size
     optimize_pitch: bool = False
     pitch_limit: float = math.radians(20.0)  # radians
