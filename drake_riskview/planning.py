@@ -225,9 +225,10 @@ def segment_region(grid: GridSpec, z_a, z_b, margin: float) -> tuple[np.ndarray,
 
 def extract_waypoints(path: np.ndarray, spacing: float) -> np.ndarray:
     """Path vertices (path [K, D] metres) at arc-length multiples of `spacing`, start excluded,
-    end always included. [M, D] metres (every waypoint is a path cell, hence safe)."""
-    if len(path) < 2:
-        return path[1:].copy()
+    end always included (a one-cell path gives that cell). [M, D] metres (every waypoint is a
+    path cell, hence safe)."""
+    if len(path) < 2:  # already at the subgoal: it is the only waypoint
+        return path.copy()
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     picks, nxt = [], spacing
     for i in range(1, len(path)):

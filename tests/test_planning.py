@@ -218,3 +218,10 @@ def test_ground_pipeline_wall_with_door():
     mask = forward_mask(plan.waypoints, rf.at(plan.waypoints), 1.5, 1.0)
     sel = mask.select(means)
     assert len(sel) > 0 and np.all(mask.contains(means[sel]))
+
+
+def test_start_equals_goal():
+    grid, alpha = field_with_wall(gap=True)
+    plan = plan_segment(alpha, grid, [1.0, 1.0], [1.0, 1.0], CFG)
+    assert plan.status is PlanStatus.OK and plan.cost == 0.0
+    assert np.allclose(plan.waypoints, [[1.0, 1.0]]) and len(plan.path) == 1
