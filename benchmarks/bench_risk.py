@@ -102,6 +102,9 @@ def main():
     grid = GridSpec((0.05, 0.05, 0.05), 0.1, (100, 100, 25) if not args.quick else (50, 50, 12))
     rf = RiskField(grid, cfg)
     t_field = best_time(lambda: rf.compute(means, scales, opac), 1 if args.quick else 3)
+    c0 = time.process_time()
+    rf.compute(means, scales, opac)
+    cpu_field = time.process_time() - c0  # CPU seconds over all threads: a load-independent figure
     pts = grid.points()
     sub = rng.choice(len(pts), 500 if args.quick else 2000, replace=False)
     t0 = time.perf_counter()
@@ -115,6 +118,8 @@ def main():
     a3, d3, e3, f3 = bench_astar(rng, (32, 32, 32) if args.quick else (64, 64, 64), 26, 400, reps)
     write_results(args.out, {
         "risk_field_s": t_field,
+        "risk_field_cpu_s": cpu_field,
+        "risk_field_live_splats": len(rf.splats),
         "risk_field_bruteforce_s": t_brute,
         "risk_field_bruteforce_note": f"timed on {len(sub)} random grid points, scaled to {len(pts)}",
         "risk_field_speedup_vs_bruteforce": t_brute / t_field,
