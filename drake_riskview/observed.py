@@ -21,7 +21,7 @@ import numpy as np
 
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RiskConfig
-from drake_riskview.errors import InputError
+from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
@@ -113,6 +113,10 @@ class ObservedSpace:
             raise InputError(f"ObservedSpace needs a 3-D GridSpec, got {grid.ndim}-D")
         self.grid = grid
         self.cfg = cfg if cfg is not None else RiskConfig()
+        if not 0.0 <= self.cfg.column_free_fraction <= 1.0:
+            raise ConfigError(f"risk.column_free_fraction must be in [0, 1], got {self.cfg.column_free_fraction}")
+        if self.cfg.observe_stride < 1:
+            raise ConfigError(f"risk.observe_stride must be >= 1, got {self.cfg.observe_stride}")
         self.free_count = np.zeros(grid.shape, dtype=np.int32)  # rays that passed through
         self.hit_count = np.zeros(grid.shape, dtype=np.int32)  # rays that ended inside
 

@@ -28,7 +28,7 @@ import numpy as np
 from scipy import ndimage
 
 from drake_riskview.config import PlanningConfig
-from drake_riskview.errors import InputError
+from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
 
 
@@ -244,6 +244,21 @@ def _connectivity_structure(ndim: int, connectivity: int) -> np.ndarray:
     return ndimage.generate_binary_structure(ndim, 1 if connectivity in (4, 6) else ndim)
 
 
+def check_planning_config(cfg: PlanningConfig, ndim: int) -> None:
+    """ConfigError naming the PlanningConfig field whose value cannot work."""
+    if not math.isfinite(cfg.gamma):
+        raise ConfigError(f"planning.gamma must be a finite distance in metres, got {cfg.gamma}")
+    for name in ("region_margin", "proxy_radius", "risk_penalty"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"planning.{name} must be finite and >= 0, got {v}")
+    if not (math.isfinite(cfg.waypoint_spacing) and cfg.waypoint_spacing > 0):
+        raise ConfigError(f"planning.waypoint_spacing must be positive metres, got {cfg.waypoint_spacing}")
+    if (ndim, cfg.connectivity) not in ((2, 4), (2, 8), (3, 6), (3, 26)):
+        raise ConfigError(f"planning.connectivity {cfg.connectivity} does not fit a {ndim}-D grid; use "
+                          f"4 or 8 (2-D, ground mode), 6 or 26 (3-D, aerial mode)")
+
+
 def plan_segment(
     alpha: np.ndarray,  # [grid.shape] metres, the planning field (low = risky)
     grid: GridSpec,  # 2-D (ground) or 3-D (aerial) planning grid
@@ -255,6 +270,7 @@ def plan_segment(
     proxy_radius: float | None = None,  # δ, metres; default cfg.proxy_radius
 ) -> LocalPlan:
     """Plan z_start → z_goal over the safe set of the local region (see module docstring)."""
+    check_planning_config(cfg, grid.ndim)
     alpha = np.asarray(alpha, dtype=float)
     if alpha.shape != grid.shape:
         raise InputError(f"alpha has shape {alpha.shape}, the grid {grid.shape}")

@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 
 from drake_riskview.avar import avar_point_splats, covariance_np, directional_sigma, k_factor
 from drake_riskview.config import RiskConfig
-from drake_riskview.errors import InputError
+from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
 
 
@@ -262,6 +262,11 @@ class RiskField:
         if cfg.mode not in ("ground", "aerial"):
             raise InputError(f"RiskConfig.mode is {cfg.mode!r}; use 'ground' or 'aerial'")
         k_factor(cfg.epsilon)  # validates epsilon
+        if cfg.knn_start < 1 or cfg.chunk_points < 1 or cfg.dominance_neighbours < 0:
+            raise ConfigError("risk.knn_start and risk.chunk_points must be >= 1 and "
+                              "risk.dominance_neighbours >= 0")
+        if not (np.isfinite(cfg.min_opacity) and np.isfinite(cfg.ground_ignore_below)):
+            raise ConfigError("risk.min_opacity and risk.ground_ignore_below must be finite")
         self.cfg = cfg
         self.ground = cfg.mode == "ground"
         if self.ground:

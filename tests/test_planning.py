@@ -225,3 +225,13 @@ def test_start_equals_goal():
     plan = plan_segment(alpha, grid, [1.0, 1.0], [1.0, 1.0], CFG)
     assert plan.status is PlanStatus.OK and plan.cost == 0.0
     assert np.allclose(plan.waypoints, [[1.0, 1.0]]) and len(plan.path) == 1
+
+
+def test_bad_planning_config_names_the_field():
+    from drake_riskview.errors import ConfigError
+
+    grid, alpha = field_with_wall(gap=True)
+    with pytest.raises(ConfigError, match="connectivity"):
+        plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], dataclasses.replace(CFG, connectivity=26))
+    with pytest.raises(ConfigError, match="waypoint_spacing"):
+        plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], dataclasses.replace(CFG, waypoint_spacing=0.0))
