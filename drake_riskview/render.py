@@ -28,7 +28,7 @@ import torch
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
-from drake_riskview.render_dense import quat_to_rotmat
+from drake_riskview.render_dense import clamp_to_view, quat_to_rotmat
 
 # Relative slack on the pixel boxes (box only; the exact rules decide afterwards), so a pair on
 # the ellipse boundary is never lost to rounding of the box bounds.
@@ -99,10 +99,11 @@ def project_gaussians(
     index = index[torch.argsort(p_C[index, 2].detach())]
     p_C, s = p_C[index], scales[index]
     x, y, z = p_C.unbind(-1)
-    # J = [[a, 0, b], [0, c, d]]
+    # J = [[a, 0, b], [0, c, d]], evaluated at the view-clamped point (see render_dense).
     iz = 1.0 / z
     a, c = camera.fx * iz, camera.fy * iz
-    b, d = -camera.fx * x * iz * iz, -camera.fy * y * iz * iz
+    xc, yc = clamp_to_view(x, y, z, camera)
+    b, d = -camera.fx * xc * iz * iz, -camera.fy * yc * iz * iz
     zeros = torch.zeros_like(z)
     J = torch.stack([torch.stack([a, zeros, b], -1), torch.stack([zeros, c, d], -1)], -2)  # [n,2,3]
     if quats is None and s.shape[1] == 1:

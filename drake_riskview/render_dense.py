@@ -9,7 +9,10 @@ same contract, stated here once:
 * Camera: `PinholeCamera` intrinsics, pose X_WC (Drake frames: +z forward, +x right, +y down).
   p_C = R_CW (μ − p_WC); splats with z ≤ near are culled.
 * Projection (EWA, as 3DGS): mean2d = (fx x/z + cx, fy y/z + cy) in pixels (pixel centres at
-  integers); Σ2D = J R_CW Σ R_WC Jᵀ + eps2d·I, J = [[fx/z, 0, −fx x/z²], [0, fy/z, −fy y/z²]].
+  integers); Σ2D = J R_CW Σ R_WC Jᵀ + eps2d·I, J = [[fx/z, 0, −fx x'/z²], [0, fy/z, −fy y'/z²]]
+  where (x', y') is (x, y) with x/z and y/z clamped to the view plus a guard band of 0.3·tan(fov/2)
+  on each side (as 3DGS and gsplat do): without the clamp, splats just past the near plane and far
+  off-axis get a footprint that covers the whole image.
 * Pair (p, i) contributes iff its Mahalanobis² d ᵀ Σ2D⁻¹ d ≤ k² (k = sigma_extent) and
   α_pi = min(max_alpha, o_i exp(−½ dᵀ Σ2D⁻¹ d)) ≥ min_alpha, with d = pixel − mean2d.
 * Compositing front to back in order of the splat's camera depth z_i:
@@ -36,6 +39,21 @@ def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
         ],
         dim=-1,
     ).reshape(-1, 3, 3)
+
+
+def clamp_to_view(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, camera: PinholeCamera):
+    """Camera-frame x, y [N] (metres) with x/z, y/z clamped to the view plus a 0.3·tan(fov/2)
+    guard band, for evaluating the projection Jacobian (gsplat's `_persp_proj` rule)."""
+    gx = 0.3 * 0.5 * camera.width / camera.fx
+    gy = 0.3 * 0.5 * camera.height / camera.fy
+    # Image edges are half a pixel outside the first and last pixel centres.
+    lim_x_pos = (camera.width - 0.5 - camera.cx) / camera.fx + gx
+    lim_x_neg = (camera.cx + 0.5) / camera.fx + gx
+    lim_y_pos = (camera.height - 0.5 - camera.cy) / camera.fy + gy
+    lim_y_neg = (camera.cy + 0.5) / camera.fy + gy
+    xc = z * torch.clamp(x / z, min=-lim_x_neg, max=lim_x_pos)
+    yc = z * torch.clamp(y / z, min=-lim_y_neg, max=lim_y_pos)
+    return xc, yc
 
 
 def covariance_3d(scales: torch.Tensor, quats: torch.Tensor | None) -> torch.Tensor:
@@ -72,10 +90,11 @@ def render_dense(
     cov_W = covariance_3d(scales[keep], None if quats is None else quats[keep])
     x, y, z = p_C.unbind(-1)
     zeros = torch.zeros_like(z)
+    xc, yc = clamp_to_view(x, y, z, camera)
     J = torch.stack(
         [
-            torch.stack([camera.fx / z, zeros, -camera.fx * x / z**2], -1),
-            torch.stack([zeros, camera.fy / z, -camera.fy * y / z**2], -1),
+            torch.stack([camera.fx / z, zeros, -camera.fx * xc / z**2], -1),
+            torch.stack([zeros, camera.fy / z, -camera.fy * yc / z**2], -1),
         ],
         dim=-2,
     )  # [N, 2, 3]

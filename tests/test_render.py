@@ -129,13 +129,40 @@ def test_projection_matches_gsplat_torch_reference():
     assert torch.allclose(proj.conic, conics[0, i], atol=1e-9, rtol=1e-9)
 
 
+def test_off_axis_near_splats_clamped_like_gsplat():
+    """Splats just past the near plane and far off to the side: the Jacobian is evaluated at the
+    view-clamped point (3DGS / gsplat rule), so conics match gsplat's and no splat smears across
+    the whole image."""
+    from gsplat.cuda._torch_impl import _fully_fused_projection
+
+    g = torch.Generator().manual_seed(7)
+    n = 40
+    z = CAM.near + 0.05 * torch.rand(n, generator=g, dtype=F64)
+    side = torch.where(torch.rand(n, generator=g) < 0.5, -1.0, 1.0).to(F64)
+    x = z * side * (2.0 + 4.0 * torch.rand(n, generator=g, dtype=F64))  # |x/z| >= 2: outside the view
+    y = z * (torch.rand(n, generator=g, dtype=F64) - 0.5)
+    p_C = torch.stack([x, y, z], 1)
+    means = p_C @ X0[:3, :3].T + X0[:3, 3]
+    scales = torch.full((n, 1), 0.02, dtype=F64)
+    proj = project_gaussians(means, scales, None, CAM, X0, eps2d=0.3)
+    viewmat, K = gsplat_camera(CAM, X0)
+    _, _, _, conics, _ = _fully_fused_projection(
+        means, covariance_3d(scales, None), viewmat[None], K[None], CAM.width, CAM.height, eps2d=0.3,
+    )
+    assert torch.allclose(proj.conic, conics[0, proj.index], atol=1e-9, rtol=1e-9)
+    opac, colors = torch.full((n,), 0.9, dtype=F64), torch.rand(n, 3, generator=g, dtype=F64)
+    out = render_gaussians(means, scales, None, opac, colors, CAM, X0)
+    assert_same(out, render_dense(means, scales, None, opac, colors, CAM, X0))
+    assert out[2].mean() < 0.05  # splats outside the view stay (almost) outside the image
+
+
 def test_float32_close_to_float64():
     gmap = random_room_map(2000, seed=1, dtype=F64)
     cam = PinholeCamera.from_fov(80, 60, math.radians(60.0), near=0.1)
     X = torch.tensor(X_WC_from_pose(3.0, 2.5, 0.4, X_BC_from_mount([0.15, 0.0, 0.6])))
     a = render_map(gmap, cam, X, RenderConfig(backend="torch"))
     b = render_map(gmap.to(dtype=torch.float32), cam, X.float(), RenderConfig(backend="torch"))
-    assert a.alpha.mean() > 0.5
+    assert a.alpha.mean() > 0.3  # the view is well covered (off-axis clamp: no smeared near splats)
     for x, y in zip(a, b):
         assert (x - y.double()).abs().max() < 2e-4
 
