@@ -227,6 +227,10 @@ class LoopConfig:
     # Half-size (metres) of the square around the start assumed free in the observed space: the
     # robot stands there and its forward camera cannot see the low layers right next to it.
     start_free_half_size: float = 0.6
+    # --meshcat: seconds of simulated time between live drawings / recorded frames, and a map
+    # snapshot in the recording every this many map versions (each one adds to meshcat.html).
+    draw_period: float = 1.0
+    record_map_every: int = 4
 
 
 @dataclass
@@ -345,3 +349,54 @@ def resolve_path(scenario: Scenario, file: str) -> Path:
     if not p.is_absolute() and scenario.source_dir:
         p = Path(scenario.source_dir) / p
     return p
+
+
+# ------------------------------------------------------------------------------------------------
+# Evaluation and benchmark sweeps (owned by experiments.py; not part of a Scenario)
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class EvalConfig:
+    """How a finished run is evaluated for the benchmark tables (experiments.py, metrics.py)."""
+
+    corridor_radii: list[float] = field(default_factory=lambda: [1.0, 2.0, 3.0])  # metres
+    # 0 = held-out views anywhere in the corridor (distance <= R); > 0 = only at distance in
+    # [R − corridor_band, R] from the executed path (metres).
+    corridor_band: float = 0.0
+    views_per_radius: int = 8  # held-out views per corridor radius
+    lpips: bool = True  # LPIPS when the package and its weights are on disk (else reported skipped)
+    # 1σ-ellipsoid audit: splats below this opacity are ignored; < 0 = the scenario's risk.min_opacity.
+    audit_min_opacity: float = -1.0
+    audit_iterations: int = 60  # golden-section steps of the audit's 1-D search
+    # NBV variants re-scored on the final map at the executed NBV waypoints (see experiments.py).
+    nbv_variants: list[str] = field(
+        default_factory=lambda: ["ours", "nominal", "random", "sweep36", "global_fisherrf"])
+    nbv_max_views: int = 6  # waypoints (evenly spaced) re-scored per run; 0 = none
+    distance_only_astar: bool = True  # the "no AV@R" baseline: A* on splat-mean clearance >= radius
+    torch_threads: int = 1  # torch threads per job (equal for serial and Ray runs: determinism)
+    seed: int = 0  # added to the job seed for the held-out view sampling
+
+
+@dataclass
+class BenchmarkScene:
+    """One scene of a benchmark: a scenario file and YAML overrides of its fields."""
+
+    name: str = ""
+    scenario: str = ""  # path (relative to the spec file) or package://drake_riskview/...
+    overrides: str = ""  # YAML merged over the scenario, e.g. "{scene: {seed: 7}}"
+
+
+@dataclass
+class BenchmarkSpec:
+    """A benchmark: scenes × seeds, each job one closed-loop run plus its evaluation.
+
+    A job's seed s sets mapping.seed and nbv.seed (and the held-out view sampling) of its
+    scenario; `quick_overrides` is merged over every scenario with ``--quick``."""
+
+    name: str = "benchmark"
+    scenes: list[BenchmarkScene] = field(default_factory=list)
+    seeds: list[int] = field(default_factory=lambda: [0])
+    overrides: str = ""  # YAML merged over every scenario (after its own overrides)
+    quick_overrides: str = ""
+    quick_eval: str = ""  # YAML merged over `eval` with --quick
+    max_wall_time_per_run: float = 0.0  # seconds per closed-loop run; 0 = the scenario's own budget
+    eval: EvalConfig = field(default_factory=EvalConfig)

@@ -19,6 +19,7 @@ output folder (each file atomically):
 from __future__ import annotations
 
 import math
+import os
 import time
 import traceback
 from pathlib import Path
@@ -58,15 +59,88 @@ class _Progress:
             self.bar.close()
 
 
+class LiveDrawer:
+    """The LiveView's draw function: the loop's state in Meshcat under /riskview (map, risk field,
+    executed and local paths, subgoal, forward mask, camera frustum), and the same state as frames
+    of a `viz.RunRecorder` for the static meshcat.html.
+
+    The map (the costly drawing) is redrawn only when its version changes; a recorded map
+    snapshot is added at most every ``loop.record_map_every`` map versions."""
+
+    def __init__(self, scenario: Scenario, camera, X_BC: np.ndarray, meshcat):
+        from drake_riskview import viz
+
+        self.scenario, self.camera, self.X_BC, self.meshcat = scenario, camera, X_BC, meshcat
+        self.recorder = viz.RunRecorder(meshcat, camera=camera)
+        self.executed: list = []
+        self._map_version = self._risk_version = -1
+        self._recorded_version = -10**9
+        self._last_time = 0.0
+
+    def __call__(self, mc, *, time, handle, risk, plan, pose):
+        from drake_riskview import viz
+        from drake_riskview.camera import X_WB_from_pose, X_WC_from_pose
+
+        x, y, yaw = (float(v) for v in pose)
+        self._last_time = max(self._last_time, float(time))
+        self.executed.append((x, y))
+        X_WB = X_WB_from_pose(x, y, yaw)
+        X_WC = X_WC_from_pose(x, y, yaw, self.X_BC)
+        gmap = None if handle is None or handle.is_placeholder else handle.gmap
+        new_map = gmap is not None and len(gmap) > 0 and handle.version != self._map_version
+        if new_map:
+            viz.draw_splats(mc, gmap)
+            self._map_version = handle.version
+        if risk is not None and risk.map_version != self._risk_version:
+            viz.draw_risk_field(mc, risk.grid, risk.alpha, gamma=self.scenario.planning.gamma)
+            self._risk_version = risk.map_version
+        paths = {"executed": np.asarray(self.executed)}
+        subgoal = mask = None
+        is_proxy = False
+        if plan is not None and plan.kind == "path" and len(plan.path):
+            paths["local"] = np.vstack([[x, y], plan.path])
+            if plan.subgoal is not None:
+                subgoal, is_proxy = np.asarray(plan.subgoal, float), bool(plan.is_proxy)
+            if plan.mask_centers is not None and len(plan.mask_centers):
+                mask = (self._lift(plan.mask_centers), np.asarray(plan.mask_radii, float))
+        for name, p in paths.items():
+            if len(p) >= 1:
+                viz.draw_path(mc, name, p)
+        if subgoal is not None:
+            viz.draw_subgoal(mc, subgoal, is_proxy=is_proxy)
+        if mask is not None:
+            viz.draw_mask(mc, *mask)
+        viz.draw_frustum(mc, "camera", X_WC, self.camera)
+        viz.draw_robot(mc, X_WB)
+        every = max(1, self.scenario.loop.record_map_every)
+        snap = None
+        if new_map and handle.version - self._recorded_version >= every:
+            snap, self._recorded_version = gmap, handle.version
+        self.recorder.frame(time, X_WB=X_WB, X_WC=X_WC, paths=paths, splats=snap,
+                            subgoal=subgoal, is_proxy=is_proxy, mask=mask)
+
+    def final(self, executed: np.ndarray, shortest: np.ndarray) -> None:
+        """A last recorded frame with the whole executed path and the ground-truth shortest one."""
+        t = max(self._last_time, float(executed[-1, 0]) if len(executed) else 0.0)
+        self.recorder.frame(t, paths={"executed": executed[:, 1:3], "shortest": shortest})
+
+    @staticmethod
+    def _lift(c: np.ndarray) -> np.ndarray:
+        c = np.asarray(c, float)
+        return c if c.shape[1] == 3 else np.column_stack([c, np.zeros(len(c))])
+
+
 def _scene_ground_truth(scenario: Scenario, geometry):
-    """(clearance_fn [N,2] -> [N], occupancy (grid2, occupied), shortest path [L,2] | None,
-    errors): each None where groundtruth.py cannot provide it (e.g. no path to the goal)."""
+    """(clearance_fn [N,2] -> [N], occupancy (grid2, occupied), shortest path [L,2] (the
+    any-angle shortcut of the grid path), the 8-connected grid path [L',2], errors): each None
+    where groundtruth.py cannot provide it (e.g. no path to the goal)."""
     errors = []
     clearance_fn = occupancy = shortest = None
+    shortest_grid = [None]
     try:
         from drake_riskview import groundtruth as gt_mod
     except ImportError as e:
-        return None, None, None, [f"groundtruth unavailable: {e}"]
+        return None, None, None, None, [f"groundtruth unavailable: {e}"]
     r, sc = scenario.robot, scenario.scene
     try:
         gt = gt_mod.GroundTruth.from_geometry(geometry)
@@ -74,11 +148,32 @@ def _scene_ground_truth(scenario: Scenario, geometry):
         def clearance_fn(p_xy):
             return gt.body_clearance(p_xy, r.body_z_min, r.body_z_max, sc.gt_height_step)
     except Exception as e:
-        return None, None, None, [f"ground truth: {type(e).__name__}: {e}"]
+        return None, None, None, None, [f"ground truth: {type(e).__name__}: {e}"]
     try:
         sgt = gt_mod.scenario_ground_truth(scenario, gt)
         occupancy = (sgt.grid, sgt.occupied)
         shortest = np.asarray(sgt.shortest.path, float)[:, :2]
+        try:  # any-angle shortcut of the 8-connected grid path (see metrics.shortcut_path)
+            from scipy import ndimage
+
+            from drake_riskview.metrics import shortcut_path
+
+            grid = sgt.grid
+            # One cell of dilation: a segment between free cell centres may cut a corner of an
+            # occupied cell by up to half a diagonal.
+            blocked = ndimage.binary_dilation(np.asarray(sgt.occupied, bool),
+                                              structure=np.ones((3, 3), bool))
+
+            def free_fn(p_xy):
+                idx = grid.world_to_index(np.asarray(p_xy, float))
+                idx = np.clip(idx, 0, np.asarray(grid.shape) - 1)
+                return ~blocked[idx[:, 0], idx[:, 1]]
+
+            grid_path = shortest
+            shortest = shortcut_path(grid_path, free_fn, step=0.5 * grid.spacing)
+            shortest_grid[0] = grid_path
+        except Exception as e:
+            errors.append(f"shortest-path shortcut: {type(e).__name__}: {e}")
     except Exception as e:  # e.g. the goal is unreachable: still draw the occupancy
         errors.append(f"ground-truth shortest path: {type(e).__name__}: {e}")
         try:
@@ -87,7 +182,7 @@ def _scene_ground_truth(scenario: Scenario, geometry):
                                             sc.gt_height_step))
         except Exception as e2:
             errors.append(f"ground-truth occupancy: {type(e2).__name__}: {e2}")
-    return clearance_fn, occupancy, shortest, errors
+    return clearance_fn, occupancy, shortest, shortest_grid[0], errors
 
 
 def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress: bool = True,
@@ -116,13 +211,20 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
     wall_budget = scenario.loop.max_wall_time if max_wall_time is None else max_wall_time
     timer = StageTimer()
     loop_parts = sim = None
-    mc = None
+    mc = draw = None
     bar = _Progress(len(scenario.reference_waypoints) - 1, progress)
     try:
         t0 = time.perf_counter()
         if meshcat:
             from drake_riskview import viz
 
+            # Meshcat is a local web server, which DRAKE_ALLOW_NETWORK=none forbids; the scripts
+            # set "none" to keep package:// downloads off. Allow only Meshcat for this process
+            # (package downloads stay forbidden) when the user asked for the live view.
+            allow = os.environ.get("DRAKE_ALLOW_NETWORK")
+            if allow is not None and "meshcat" not in allow.split(":"):
+                os.environ["DRAKE_ALLOW_NETWORK"] = "meshcat" if allow in ("", "none") \
+                    else f"{allow}:meshcat"
             mc = viz.start_meshcat(0)
         from drake_riskview.robot import add_robot_and_scene  # noqa: F401  (import check)
         from drake_riskview.scenes import scene_geometry
@@ -136,7 +238,14 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
             cores = default_cores(scenario, geometry.bounds_min, geometry.bounds_max,
                                   camera=pinhole_from_config(scenario.camera),
                                   X_BC=X_BC_from_config(scenario.camera))
-        loop_parts = build_loop_diagram(scenario, cores, meshcat=mc, timer=timer)
+        draw = None
+        if mc is not None:
+            from drake_riskview.robot import X_BC_from_config, pinhole_from_config
+
+            draw = LiveDrawer(scenario, pinhole_from_config(scenario.camera),
+                              X_BC_from_config(scenario.camera), mc)
+        loop_parts = build_loop_diagram(scenario, cores, meshcat=mc, timer=timer,
+                                        draw_fn=draw, draw_period=scenario.loop.draw_period)
         sim = Simulator(loop_parts.diagram)
         ctx = sim.get_mutable_context()
         timer.add("build_diagram", time.perf_counter() - t0)
@@ -183,7 +292,7 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
         status["errors"].append(traceback.format_exc())
     finally:
         bar.close()
-    metrics = _write_report(scenario, out, status, loop_parts, sim, timer, mc, t_start)
+    metrics = _write_report(scenario, out, status, loop_parts, sim, timer, mc, t_start, draw)
     return metrics
 
 
@@ -201,7 +310,7 @@ def _try(status, name, fn):
     return None
 
 
-def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -> dict:
+def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start, draw=None) -> dict:
     """Write everything that exists; the order puts the cheap, essential files first."""
     from drake_riskview import metrics as M
 
@@ -252,9 +361,10 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -
         return "ok"
 
     _try(status, "final_risk_field", final_risk)
-    clearance_fn = occupancy = shortest = None
+    clearance_fn = occupancy = shortest = shortest_grid = None
     if "geometry" in final:
-        clearance_fn, occupancy, shortest, errs = _scene_ground_truth(scenario, final["geometry"])
+        clearance_fn, occupancy, shortest, shortest_grid, errs = _scene_ground_truth(
+            scenario, final["geometry"])
         status["errors"].extend(errs)
     rf = final.get("rf")
     alpha_fn = None if rf is None else rf.at
@@ -267,6 +377,8 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -
                             robot_radius=scenario.robot.radius, alpha_fn=alpha_fn,
                             clearance_fn=clearance_fn)
         metrics.update(m)
+        if shortest_grid is not None:
+            metrics["shortest_grid_path_length_m"] = M.path_length(shortest_grid)
         return "ok"
 
     _try(status, "metrics", compute_metrics)
@@ -291,6 +403,38 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -
     metrics["reason"] = status["reason"]
     metrics["sim_time_s"] = float(ctx.get_time()) if ctx is not None else 0.0
 
+    # NBV: optimised vs nominal EIG at every local waypoint where a view was chosen.
+    records = ()
+    if parts is not None and ctx is not None:
+        records = parts.nbv.history(parts.nbv.GetMyContextFromRoot(ctx))
+    eig_pair = None
+
+    def nbv_report():
+        nonlocal eig_pair
+        metrics.update(_nbv_metrics(records, scenario.nbv.enabled))
+        if not records:
+            return "no NBV views" if scenario.nbv.enabled else "NBV disabled"
+        lines = ["plan_id,k,t_s,x_m,y_m,yaw_rad,nominal_yaw_rad,eig,nominal_eig,seconds"]
+        for r in records:
+            lines.append(",".join(str(v) for v in (
+                r.plan_id, r.k, f"{r.time:.3f}", f"{r.p_WB[0]:.4f}", f"{r.p_WB[1]:.4f}",
+                f"{r.yaw:.5f}", f"{r.nominal_yaw:.5f}", f"{r.eig:.6g}", f"{r.nominal_eig:.6g}",
+                f"{r.seconds:.3f}")))
+        write_text(out / "nbv.csv", "\n".join(lines) + "\n")
+        opt = np.array([r.eig for r in records], float)
+        nom = np.array([r.nominal_eig for r in records], float)
+        ok = np.isfinite(opt) & np.isfinite(nom)
+        if ok.any():
+            eig_pair = (opt[ok], nom[ok])
+        return {"file": "nbv.csv", "views": len(records)}
+
+    _try(status, "nbv", nbv_report)
+    proxies = np.zeros((0, 2))
+    if parts is not None and ctx is not None:
+        ps_ = parts.planner.planner_state(parts.planner.GetMyContextFromRoot(ctx))
+        if ps_.proxy_subgoals:
+            proxies = np.asarray(ps_.proxy_subgoals, float).reshape(-1, 2)
+
     def figures():
         from drake_riskview import figures as F
 
@@ -298,12 +442,11 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -
         if shortest is not None:
             paths["shortest"] = shortest
         risk = None if rf is None else (rf.planning_grid, rf.values)
-        grid = occ = None
+        written = F.save_run_figures(out, paths=paths, risk=risk, subgoals=proxies,
+                                     gamma=scenario.planning.gamma, eig=eig_pair)
         if occupancy is not None:
-            grid, occ = occupancy
-        eig = None
-        written = F.save_run_figures(out, grid=grid, occupied=occ, paths=paths, risk=risk,
-                                     gamma=scenario.planning.gamma, eig=eig)
+            written["topdown"] = _topdown_with_risk(out / "topdown.png", occupancy, risk, paths,
+                                                    proxies, scenario.planning.gamma)
         return sorted(str(Path(p).name) for p in written.values())
 
     _try(status, "figures", figures)
@@ -311,6 +454,11 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -
         def html():
             from drake_riskview import viz
 
+            if draw is not None and draw.recorder is not None:
+                if shortest is not None:  # the final frame shows the comparison
+                    draw.final(executed, shortest)
+                draw.recorder.save_html(out / "meshcat.html")
+                return {"file": "meshcat.html", "frames": draw.recorder.num_frames}
             viz.save_static_html(mc, out / "meshcat.html")
             return "meshcat.html"
 
@@ -322,6 +470,64 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start) -
     status["finished"] = True
     write_json(out / "status.json", _jsonable(status))
     return metrics
+
+
+def _nbv_metrics(records, enabled: bool) -> dict:
+    """Per-waypoint optimised and nominal EIG and the % gain of the optimised views.
+
+    ``eig_gain_pct`` is the gain of the summed EIG (100 (Σ opt − Σ nom) / Σ nom), robust to
+    waypoints whose nominal EIG is ~0; ``eig_gain_mean_pct`` the mean of the per-waypoint gains
+    over waypoints with a positive nominal EIG (the paper's table reports per-view gains)."""
+    opt = np.array([r.eig for r in records], float)
+    nom = np.array([r.nominal_eig for r in records], float)
+    ok = np.isfinite(opt) & np.isfinite(nom)
+    m = {"nbv_enabled": bool(enabled), "nbv_views": int(len(records)),
+         "eig_optimized": opt.tolist(), "eig_nominal": nom.tolist(),
+         "eig_gain_pct": None, "eig_gain_mean_pct": None, "eig_gain_median_pct": None,
+         "nbv_yaw_change_mean_rad": None}
+    if ok.any() and nom[ok].sum() > 0:
+        m["eig_gain_pct"] = float(100.0 * (opt[ok].sum() - nom[ok].sum()) / nom[ok].sum())
+        pos = ok & (nom > 0)
+        if pos.any():
+            g = 100.0 * (opt[pos] - nom[pos]) / nom[pos]
+            m["eig_gain_mean_pct"] = float(g.mean())
+            m["eig_gain_median_pct"] = float(np.median(g))
+    if len(records):
+        d = [abs((r.yaw - r.nominal_yaw + math.pi) % (2 * math.pi) - math.pi) for r in records]
+        m["nbv_yaw_change_mean_rad"] = float(np.mean(d))
+    return m
+
+
+def _topdown_with_risk(path, occupancy, risk, paths, proxies, gamma):
+    """The paper-style top-down figure: the final map's AV@R heat map (with the α = γ contour)
+    under the ground-truth occupancy (occupied cells opaque grey, free cells transparent), the
+    reference / shortest (red) / executed (green) paths, proxy subgoals, start and goal."""
+    from drake_riskview import figures as F
+
+    cfg = F.FigureConfig()
+    fig = F.new_figure(cfg)
+    ax = fig.add_subplot(1, 1, 1)
+    if risk is not None:
+        im = F.plot_risk(ax, risk[0], risk[1], gamma=gamma, cfg=cfg)
+        fig.colorbar(im, ax=ax, label="α [m] (low = risky)", shrink=0.8)
+    grid, occ = occupancy
+    grid2, occ2 = F._layer_2d(grid, np.asarray(occ, bool), None if grid.ndim == 2 else
+                              (grid.lower[2], grid.upper[2]), np.any, "occupancy")
+    rgba = np.zeros(occ2.shape + (4,))
+    rgba[occ2] = (*cfg.occupied_rgb, 1.0)
+    ax.imshow(np.transpose(rgba, (1, 0, 2)), origin="lower", extent=F.grid_extent(grid2),
+              interpolation="nearest")
+    F.plot_paths(ax, paths, cfg=cfg)
+    if len(proxies):
+        F.plot_subgoals(ax, proxies, cfg=cfg)
+    ref = np.asarray(paths["reference"], float)
+    F.plot_start_goal(ax, ref[0], ref[-1], cfg=cfg)
+    lo, hi = grid2.lower[:2], grid2.upper[:2]
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_title(f"top-down: ground truth, paths, risk α (γ = {gamma:g} m)")
+    ax.legend(loc="best", fontsize="x-small", framealpha=0.85)
+    return F.save_figure(fig, path)
 
 
 def _jsonable(x):

@@ -126,6 +126,40 @@ def goal_reached(path, goal, tolerance: float) -> bool:
     return bool(np.linalg.norm(path[-1, :2] - np.asarray(goal, dtype=float)[:2]) <= tolerance)
 
 
+def shortcut_path(
+    path,  # [K, 2] metres, a collision-free polyline (e.g. an 8-connected grid path)
+    free_fn: Callable,  # (points [N, 2] metres) -> [N] bool, True where the robot may stand
+    *,
+    step: float = DEFAULT_STEP,
+) -> np.ndarray:
+    """Greedy line-of-sight shortcutting ("string pulling") of a grid path, [M, 2] metres.
+
+    An 8-connected grid path zig-zags, so it is up to ~8 % longer than the true shortest path;
+    comparing an any-angle executed path with it would flatter the executed path. From each
+    anchor the path jumps to the farthest vertex seen along the way whose straight segment from
+    the anchor stays free (sampled every `step` metres). The result is never longer than `path`
+    and keeps every sample free by construction; it is the fair "shortest path" baseline.
+    """
+    path = _check_path(path)[:, :2]
+    if len(path) < 3:
+        return path.copy()
+
+    def visible(a: np.ndarray, b: np.ndarray) -> bool:
+        pts = resample_polyline(np.stack([a, b]), step)
+        return bool(np.all(free_fn(pts)))
+
+    out = [path[0]]
+    anchor, last_ok = 0, 1
+    for j in range(2, len(path)):
+        if visible(path[anchor], path[j]):
+            last_ok = j
+        else:
+            out.append(path[last_ok])
+            anchor, last_ok = last_ok, j
+    out.append(path[-1])
+    return np.asarray(out)
+
+
 def compare_paths(
     executed,  # [K, 2] metres
     shortest,  # [L, 2] metres, or None when no ground-truth path exists
@@ -156,3 +190,299 @@ def compare_paths(
         m["shortest_path_length_m"] = None
         m["shortest_safety_avar_mean_m"] = None
     return m
+
+
+# ================================================================================================
+# Benchmark metrics (issue 8, experiments.py): 1σ-ellipsoid collision audit, held-out views in
+# corridors around a path, reconstruction quality of those views, EIG gains.
+# ================================================================================================
+def _covariance_eig(scales, quats) -> tuple[np.ndarray, np.ndarray]:
+    """(R [N, 3, 3], λ [N, 3]): Σ_i = R_i diag(λ_i) R_iᵀ of splats with per-axis std `scales`
+    [N, 1|3] metres (isotropic when [N, 1]) and rotations `quats` [N, 4] (w, x, y, z) or None."""
+    s = np.asarray(scales, dtype=float)
+    if s.ndim != 2 or s.shape[1] not in (1, 3):
+        raise InputError(f"scales must be [N, 1] or [N, 3] metres, got shape {s.shape}")
+    n = len(s)
+    lam = np.broadcast_to(s**2, (n, 3)).copy()
+    if quats is None or s.shape[1] == 1:
+        return np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), lam
+    q = np.asarray(quats, dtype=float)
+    if q.shape != (n, 4):
+        raise InputError(f"quats must be [N, 4] (w, x, y, z) like scales, got shape {q.shape}")
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)  # columns = principal axes
+    return R, lam
+
+
+def _box_qp_min(A, b, c) -> np.ndarray:
+    """min over u ∈ [0, 1]² of uᵀAu + 2bᵀu + c for convex quadratics, vectorised:
+    A [P, 2, 2] PSD, b [P, 2], c [P] -> [P]. The interior stationary point when it lies in the
+    box, else the best of the four edges (each a clamped 1-D minimisation) and the corners."""
+    def q(u):  # u [P, 2]
+        return np.einsum("pi,pij,pj->p", u, A, u) + 2 * np.einsum("pi,pi->p", b, u) + c
+
+    best = np.full(len(c), np.inf)
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    scale = np.maximum(A[:, 0, 0] * A[:, 1, 1], 1e-300)
+    ok = det > 1e-12 * scale
+    if ok.any():
+        inv = np.zeros_like(A)
+        inv[ok, 0, 0], inv[ok, 1, 1] = A[ok, 1, 1], A[ok, 0, 0]
+        inv[ok, 0, 1], inv[ok, 1, 0] = -A[ok, 0, 1], -A[ok, 1, 0]
+        inv[ok] /= det[ok, None, None]
+        u = -np.einsum("pij,pj->pi", inv, b)
+        inside = ok & np.all((u >= 0) & (u <= 1), axis=1)
+        best = np.where(inside, q(np.where(inside[:, None], u, 0.0)), best)
+    for fixed in (0, 1):  # edges u[fixed] ∈ {0, 1}, free coordinate o
+        o = 1 - fixed
+        for val in (0.0, 1.0):
+            a_oo = A[:, o, o]
+            lin = b[:, o] + A[:, o, fixed] * val
+            t = np.clip(np.where(a_oo > 0, -lin / np.where(a_oo > 0, a_oo, 1.0), 0.0), 0.0, 1.0)
+            for tt in (t, np.zeros_like(t), np.ones_like(t)):
+                u = np.empty((len(c), 2))
+                u[:, fixed], u[:, o] = val, tt
+                best = np.minimum(best, q(u))
+    return best
+
+
+def ellipsoid_separation(c0, J, means, R, lam, robot_radius: float,
+                         iterations: int = 60) -> np.ndarray:
+    """max over s ∈ (0, 1) of min over u ∈ [0, 1]² of F(u, s) for P (shape, splat) pairs:
+
+    F(u, s) = d(u)ᵀ [Σ/(1−s) + (r²/s) I]⁻¹ d(u), d(u) = c0 + J u − μ.
+
+    The robot occupies the set S = {c0 + J u : u ∈ [0, 1]²} (a segment or a parallelogram)
+    inflated by a ball of radius r; a point x lies in the 1σ ellipsoid E of (μ, Σ) inflated by
+    r iff max_s F(x, s) <= 1 (the ellipsoid–ellipsoid intersection test of Gilitschenski &
+    Hanebeck, as used by Splat-Nav, with the ball as the second ellipsoid). F is convex in u and
+    concave in s, so min_u max_s = max_s min_u (Sion): the inner minimum is a 2-D box QP in
+    closed form and the outer maximum of a concave function is found by golden-section search.
+    Result <= 1 ⟺ S intersects E ⊕ B_r (collision).
+
+    c0 [P, 3], J [P, 3, 2] metres; means [P, 3]; R [P, 3, 3], lam [P, 3] (Σ = R diag(λ) Rᵀ).
+    """
+    r2 = float(robot_radius) ** 2
+    e = np.einsum("pki,pk->pi", R, np.asarray(c0, float) - means)  # Rᵀ (c0 − μ)  [P, 3]
+    G = np.einsum("pki,pkj->pij", R, J)  # Rᵀ J  [P, 3, 2]
+
+    def g(s):  # s [P] in (0, 1)
+        w = (s * (1 - s))[:, None] / (s[:, None] * lam + (1 - s)[:, None] * r2 + 1e-300)
+        A = np.einsum("pki,pk,pkj->pij", G, w, G)
+        b = np.einsum("pki,pk,pk->pi", G, w, e)
+        c = np.einsum("pk,pk,pk->p", e, w, e)
+        return _box_qp_min(A, b, c)
+
+    P = len(e)
+    lo, hi = np.full(P, 1e-9), np.full(P, 1 - 1e-9)
+    phi = (math.sqrt(5.0) - 1) / 2
+    x1, x2 = hi - phi * (hi - lo), lo + phi * (hi - lo)
+    f1, f2 = g(x1), g(x2)
+    best = np.maximum(f1, f2)
+    for _ in range(iterations):
+        right = f1 < f2  # the maximum lies in [x1, hi]: drop [lo, x1]; else drop [x2, hi]
+        lo = np.where(right, x1, lo)
+        hi = np.where(right, hi, x2)
+        keep_x, keep_f = np.where(right, x2, x1), np.where(right, f2, f1)  # the surviving probe
+        new = np.where(right, lo + phi * (hi - lo), hi - phi * (hi - lo))
+        fn = g(new)
+        x1, f1 = np.where(right, keep_x, new), np.where(right, keep_f, fn)
+        x2, f2 = np.where(right, new, keep_x), np.where(right, fn, keep_f)
+        best = np.maximum(best, fn)
+    return best
+
+
+def audit_path_ellipsoids(
+    path,  # [K, 2] metres (ground: body column [z_min, z_max]) or [K, 3] (aerial: a point robot)
+    means,  # [N, 3] metres, world frame
+    scales,  # [N, 1|3] metres, per-axis std (activated)
+    *,
+    robot_radius: float,
+    quats=None,  # [N, 4] (w, x, y, z) or None
+    body_z: tuple[float, float] | None = None,  # metres, the body's vertical extent (ground mode)
+    iterations: int = 60,
+) -> dict:
+    """Independent collision audit of a path against a splat map with Splat-Nav's 1σ test.
+
+    Segment k of the path collides when the robot's swept set meets some splat's 1σ ellipsoid
+    {x : (x − μ)ᵀ Σ⁻¹ (x − μ) <= 1} inflated by the robot radius r. The swept set is the path
+    segment itself (aerial, [K, 3]) or, for a ground robot ([K, 2] with `body_z`), the vertical
+    rectangle {(p(t), z) : t ∈ [0, 1], z ∈ body_z} (the body axis swept along the segment), so
+    the robot is a capsule of radius r around its axis. Splats should already be filtered
+    (opacity, floor) by the caller. Exact up to the golden-section tolerance in s
+    (`ellipsoid_separation`). Returns collisions (separate contacts = runs of colliding segments),
+    colliding_segments, segments, colliding_splats, min_separation (<= 1 means contact),
+    segment_collides [K−1] bool.
+    """
+    from scipy.spatial import cKDTree
+
+    path = _check_path(path)
+    means = np.asarray(means, dtype=float).reshape(-1, 3)
+    R_all, lam_all = _covariance_eig(np.asarray(scales, float).reshape(len(means), -1), quats)
+    ground = path.shape[1] == 2
+    if ground and body_z is None:
+        raise InputError("audit of a 2-D (ground) path needs body_z = (z_min, z_max) metres")
+    if ground:
+        z0, z1 = float(body_z[0]), float(body_z[1])
+        p3 = np.column_stack([path, np.full(len(path), z0)])
+    else:
+        p3 = path
+    nseg = max(len(path) - 1, 0)
+    hit = np.zeros(nseg, dtype=bool)
+    out = {"segments": nseg, "collisions": 0, "colliding_segments": 0, "colliding_splats": 0,
+           "min_separation": None, "segment_collides": hit}
+    if nseg == 0 or len(means) == 0:
+        return out
+    reach = np.sqrt(lam_all.max(axis=1)) + robot_radius  # [N] bounding-sphere radius, inflated
+    dims = 2 if ground else 3
+    tree = cKDTree(means[:, :dims])
+    a, b = p3[:-1], p3[1:]
+    mid = 0.5 * (a[:, :dims] + b[:, :dims])
+    half = 0.5 * np.linalg.norm(b[:, :dims] - a[:, :dims], axis=1)
+    cand = tree.query_ball_point(mid, half + reach.max())
+    seg_idx, spl_idx = [], []
+    for k, c in enumerate(cand):
+        if not c:
+            continue
+        c = np.asarray(c)
+        m = means[c]
+        d = b[k] - a[k]
+        L2 = float(d[:dims] @ d[:dims])
+        t = np.clip(((m[:, :dims] - a[k, :dims]) @ d[:dims]) / L2, 0, 1) if L2 > 0 else np.zeros(len(c))
+        q = a[k, :dims] + t[:, None] * d[:dims]
+        dist2 = np.sum((m[:, :dims] - q) ** 2, axis=1)
+        if ground:  # the rectangle = segment (x-y) × [z0, z1]: distances add in quadrature
+            dz = np.maximum(0.0, np.maximum(z0 - m[:, 2], m[:, 2] - z1))
+            dist2 = dist2 + dz**2
+        keep = dist2 <= reach[c] ** 2
+        seg_idx.append(np.full(int(keep.sum()), k))
+        spl_idx.append(c[keep])
+    if not seg_idx:
+        return out
+    seg_idx = np.concatenate(seg_idx).astype(int)
+    spl_idx = np.concatenate(spl_idx).astype(int)
+    if len(seg_idx) == 0:
+        return out
+    c0 = p3[seg_idx]
+    J = np.zeros((len(seg_idx), 3, 2))
+    J[:, :, 0] = p3[seg_idx + 1] - p3[seg_idx]
+    if ground:
+        J[:, 2, 1] = z1 - z0
+    sep = np.empty(len(seg_idx))
+    chunk = 20000
+    for i in range(0, len(seg_idx), chunk):
+        sl = slice(i, i + chunk)
+        s_i = spl_idx[sl]
+        sep[sl] = ellipsoid_separation(c0[sl], J[sl], means[s_i], R_all[s_i], lam_all[s_i],
+                                       robot_radius, iterations)
+    coll = sep <= 1.0
+    hit[np.unique(seg_idx[coll])] = True
+    out.update(collisions=_count_runs(hit), colliding_segments=int(hit.sum()),
+               colliding_splats=int(len(np.unique(spl_idx[coll]))),
+               min_separation=float(sep.min()), segment_collides=hit)
+    return out
+
+
+def point_polyline_distance(points, path) -> np.ndarray:
+    """Distance (metres) from points [M, D] to the polyline [K, D] (a point when K = 1); [M]."""
+    p = np.asarray(points, dtype=float)
+    path = _check_path(path)
+    if len(path) == 1:
+        return np.linalg.norm(p - path[0], axis=1)
+    a, b = path[:-1], path[1:]
+    d = b - a
+    L2 = np.sum(d * d, axis=1)
+    best = np.full(len(p), np.inf)
+    for k in range(len(a)):  # K is small (deduplicated paths); M is vectorised
+        t = np.clip((p - a[k]) @ d[k] / L2[k], 0, 1) if L2[k] > 0 else np.zeros(len(p))
+        best = np.minimum(best, np.linalg.norm(p - (a[k] + t[:, None] * d[k]), axis=1))
+    return best
+
+
+def sample_corridor_poses(
+    path,  # [K, 2] metres, x-y
+    radius: float,  # metres: the corridor radius R
+    n: int,
+    rng: np.random.Generator,
+    *,
+    band: float = 0.0,  # metres: 0 = the whole corridor (distance <= R), else distance in [R − band, R]
+    free_fn: Callable | None = None,  # points [M, 2] -> [M] bool (e.g. ground-truth free space)
+    max_tries: int = 200,  # rounds of rejection sampling
+) -> np.ndarray:
+    """Held-out camera poses [n', 3] (x, y metres; yaw radians, uniform in [−π, π)) sampled
+    uniformly over the area of the corridor of radius R around `path` (or the band near its
+    edge), where `free_fn` says free; n' < n only when the corridor's free area is too small
+    for `max_tries` rounds of rejection sampling. Deterministic for a given `rng` state."""
+    path = _check_path(path)[:, :2]
+    if not radius > 0 or n < 0 or band < 0:
+        raise InputError(f"corridor sampling needs radius > 0, n >= 0, band >= 0; got "
+                         f"{radius}, {n}, {band}")
+    lo, hi = path.min(axis=0) - radius, path.max(axis=0) + radius
+    inner = max(radius - band, 0.0) if band > 0 else 0.0
+    got = []
+    have = 0
+    batch = max(64, 4 * n)
+    for _ in range(max_tries):
+        if have >= n:
+            break
+        p = rng.uniform(lo, hi, size=(batch, 2))
+        d = point_polyline_distance(p, path)
+        ok = (d <= radius) & (d >= inner)
+        if free_fn is not None and ok.any():
+            ok[ok] = np.asarray(free_fn(p[ok]), dtype=bool)
+        p = p[ok]
+        got.append(p)
+        have += len(p)
+    pts = np.concatenate(got)[:n] if got else np.zeros((0, 2))
+    yaw = rng.uniform(-math.pi, math.pi, size=len(pts))
+    return np.column_stack([pts, yaw])
+
+
+def reconstruction_quality(
+    render_gt: Callable,  # (x, y, yaw) -> (rgb [H, W, 3] uint8 | [0, 1], depth [H, W] m, X_WC [4, 4])
+    render_map: Callable,  # X_WC [4, 4] -> (rgb [H, W, 3] in [0, 1], depth [H, W] m)
+    poses,  # [M, 3] x, y metres, yaw radians
+    *,
+    near: float,
+    far: float,
+    with_lpips: bool = True,
+) -> dict:
+    """Mean PSNR (dB), SSIM, depth MAE (m) and LPIPS of the map's renders against ground truth
+    over held-out `poses`. LPIPS is None with ``lpips_note`` saying why when it is skipped;
+    views whose PSNR is +inf (identical) count as 100 dB in the mean."""
+    from drake_riskview.metrics_image import image_metrics
+
+    rows = []
+    note = "skipped: no views"
+    for x, y, yaw in np.asarray(poses, float).reshape(-1, 3):
+        rgb_gt, depth_gt, X_WC = render_gt(float(x), float(y), float(yaw))
+        rgb_p, depth_p = render_map(X_WC)
+        m = image_metrics(rgb_p, rgb_gt, depth_p, depth_gt, near=near, far=far, with_lpips=with_lpips)
+        note = m.lpips_note
+        rows.append((min(m.psnr, 100.0), m.ssim, m.depth_mae, m.lpips))
+    out = {"views": len(rows), "psnr_db": None, "ssim": None, "depth_mae_m": None,
+           "lpips": None, "lpips_note": note}
+    if rows:
+        a = np.array([[r[0], r[1], r[2]] for r in rows], float)
+        for j, key in enumerate(("psnr_db", "ssim", "depth_mae_m")):
+            col = a[:, j][np.isfinite(a[:, j])]
+            out[key] = float(col.mean()) if col.size else None
+        lp = [r[3] for r in rows if r[3] is not None]
+        out["lpips"] = float(np.mean(lp)) if lp else None
+    return out
+
+
+def eig_gain_pct(variant, nominal) -> float | None:
+    """% gain of the summed EIG of a view variant [K] over the nominal views [K] at the same
+    waypoints: 100 (Σ variant − Σ nominal) / Σ nominal (None when Σ nominal <= 0 or no finite
+    pair)."""
+    v, n = np.asarray(variant, float), np.asarray(nominal, float)
+    ok = np.isfinite(v) & np.isfinite(n)
+    if not ok.any() or n[ok].sum() <= 0:
+        return None
+    return float(100.0 * (v[ok].sum() - n[ok].sum()) / n[ok].sum())

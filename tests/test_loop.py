@@ -15,11 +15,17 @@ from drake_riskview.config import SCENARIOS_DIR, load_scenario
 from drake_riskview.loop import run_scenario
 
 
-def _fast(scenario):
-    scenario.nbv.enabled = False
-    scenario.mapping.iterations_per_keyframe = 10
+def _fast(scenario, nbv: bool = False):
+    """Test-speed settings (the loop's logic is unchanged): a 80x60 camera, few mapping
+    iterations, few look-around views; NBV, when on, with one cheap ascent."""
+    scenario.camera.width, scenario.camera.height = 80, 60
+    scenario.mapping.iterations_per_keyframe = 4
+    scenario.mapping.window = 2
+    scenario.mapping.seed_stride = 2
     scenario.loop.seed_views = 4
-    scenario.planning.gamma = 0.35  # the tiny room's doorway-like gap is ~1.2 m wide
+    scenario.planning.waypoint_spacing = 0.7
+    scenario.nbv.enabled = nbv
+    scenario.nbv.seeds, scenario.nbv.refine_top, scenario.nbv.max_iterations = 2, 1, 1
     return scenario
 
 

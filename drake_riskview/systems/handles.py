@@ -140,15 +140,34 @@ class PlanSnapshot:
 @dataclass(frozen=True)
 class NbvYaws:
     """Yaws chosen so far for the local waypoints of plan `plan_id`: [K] radians, NaN where not
-    yet chosen; `eig` / `nominal_eig` [K] the objective at the chosen and the nominal yaw."""
+    yet chosen; `eig` / `nominal_eig` [K] the objective at the chosen and the nominal yaw.
+    `history` keeps one `NbvRecord` per view chosen over the whole run (all plans), for the
+    report's EIG-per-waypoint figure and % gain."""
 
     plan_id: int
     yaws: np.ndarray
     eig: np.ndarray
     nominal_eig: np.ndarray
+    history: tuple = ()
 
     def __deepcopy__(self, memo):
         return self
+
+
+@dataclass(frozen=True)
+class NbvRecord:
+    """One NBV decision: plan and waypoint index, time (s), position p_WB [2] metres, the chosen
+    and the nominal yaw (radians), their EIG, and the wall-clock seconds it took."""
+
+    plan_id: int
+    k: int
+    time: float
+    p_WB: tuple
+    yaw: float
+    nominal_yaw: float
+    eig: float
+    nominal_eig: float
+    seconds: float
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_riskview.errors import InputError
 from drake_riskview.systems.controller import _heading
-from drake_riskview.systems.handles import MapHandle, NbvYaws, Progress, StageTimer
+from drake_riskview.systems.handles import MapHandle, NbvRecord, NbvYaws, Progress, StageTimer
 from drake_riskview.systems.risk import _Empty, snapshot_or_none
 
 # nbv_fn(map handle, plan: PlanSnapshot, k, risk: RiskSnapshot | None, nominal_yaw)
@@ -57,6 +57,11 @@ class NbvSelector(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
 
+    def history(self, context) -> tuple:
+        """Every `NbvRecord` chosen so far in `context` (all plans)."""
+        cur = context.get_abstract_state(self._state).get_value()
+        return () if isinstance(cur, _Empty) else cur.history
+
     def _calc(self, context, output):
         output.set_value(context.get_abstract_state(self._state).get_value())
 
@@ -76,7 +81,8 @@ class NbvSelector(LeafSystem):
         K = len(plan.path)
         if isinstance(cur, _Empty) or cur.plan_id != plan_id:
             nan = np.full(K, np.nan)
-            cur = NbvYaws(plan_id, nan, nan.copy(), nan.copy())
+            history = () if isinstance(cur, _Empty) else cur.history
+            cur = NbvYaws(plan_id, nan, nan.copy(), nan.copy(), history)
         if np.isfinite(cur.yaws[k]):
             return EventStatus.DidNothing()
         nominal = _heading(plan.path, k, _incoming_yaw(plan.path, k))
@@ -86,11 +92,17 @@ class NbvSelector(LeafSystem):
         else:
             yaw, eig, nominal_eig = self._nbv_fn(
                 handle, plan, k, snapshot_or_none(self._risk.Eval(context)), nominal)
+        seconds = time.perf_counter() - t0
         if self._timer is not None:
-            self._timer.add("nbv", time.perf_counter() - t0)
+            self._timer.add("nbv", seconds)
         yaws, eigs, noms = cur.yaws.copy(), cur.eig.copy(), cur.nominal_eig.copy()
         yaws[k], eigs[k], noms[k] = float(yaw), float(eig), float(nominal_eig)
-        state.get_mutable_abstract_state(self._state).set_value(NbvYaws(plan_id, yaws, eigs, noms))
+        rec = NbvRecord(plan_id=plan_id, k=int(k), time=float(context.get_time()),
+                        p_WB=tuple(float(v) for v in np.asarray(plan.path[k])[:2]),
+                        yaw=float(yaw), nominal_yaw=float(nominal), eig=float(eig),
+                        nominal_eig=float(nominal_eig), seconds=float(seconds))
+        state.get_mutable_abstract_state(self._state).set_value(
+            NbvYaws(plan_id, yaws, eigs, noms, cur.history + (rec,)))
         return EventStatus.Succeeded()
 
 

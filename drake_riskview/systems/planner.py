@@ -58,6 +58,8 @@ class PlannerState:
     proxies: int = 0
     explorations: int = 0
     events: list = field(default_factory=list)  # (time, text) log for the report
+    # Every proxy subgoal planned to, (x, y) metres, for the report's top-down figure.
+    proxy_subgoals: tuple = ()
 
 
 def look_plan(plan_id: int, yaw0: float, views: int, segment: int, reason: str) -> PlanSnapshot:
@@ -163,6 +165,9 @@ def planner_step(
     if moves or at_final_goal:
         if result.is_proxy:
             s.proxies += 1
+            if result.subgoal is not None:
+                s.proxy_subgoals = s.proxy_subgoals + (
+                    tuple(float(v) for v in np.asarray(result.subgoal, dtype=float)[:2]),)
         s.plan = PlanSnapshot(
             plan_id=s.next_id, kind="path", path=np.asarray(result.path, dtype=float)[:, :2],
             subgoal=None if result.subgoal is None else np.asarray(result.subgoal, dtype=float)[:2],

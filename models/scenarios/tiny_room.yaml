@@ -7,3 +7,5 @@ scene:
 reference_waypoints: [[0.6, 1.0], [2.0, 1.25], [3.4, 1.6]]
 start_yaw: 0.0
 camera: {width: 160, height: 120}
+planning:
+  gamma: 0.35  # metres; at the default 0.45 the 1.2 m gap beside the crate is not safe
