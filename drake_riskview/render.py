@@ -197,18 +197,32 @@ def _enumerate_pairs(
     sid = torch.repeat_interleave(rs, bw, output_size=M)
     # Pairs were generated in depth order; a stable sort by pixel keeps it within each pixel.
     pix, order = torch.sort(pix.int(), stable=True)
-    return pix.long(), sid[order]
+    return pix.long(), sid.index_select(0, order)
+
+
+def _needs_graph(*ts: torch.Tensor) -> bool:
+    return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
 
 
 def _gather_rows(src: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """[K, n] -> [K, M] = src[:, idx], one contiguous 1-D index_select per row (far faster on the
-    CPU than a 2-D gather of strided columns)."""
-    return torch.stack([r.index_select(0, idx) for r in src.unbind(0)], 0)
+    CPU than a 2-D gather of strided columns). Writes in place when no graph is needed."""
+    if _needs_graph(src):
+        return torch.stack([r.index_select(0, idx) for r in src.unbind(0)], 0)
+    out = src.new_empty(src.shape[0], idx.shape[0])
+    for k in range(src.shape[0]):
+        torch.index_select(src[k], 0, idx, out=out[k])
+    return out
 
 
 def _scatter_rows(vals: torch.Tensor, idx: torch.Tensor, n: int) -> torch.Tensor:
     """[K, M] -> [K, n] sums of vals over equal idx, one 1-D scatter_add per row."""
-    return torch.stack([vals.new_zeros(n).scatter_add(0, idx, r) for r in vals.unbind(0)], 0)
+    if _needs_graph(vals):
+        return torch.stack([vals.new_zeros(n).scatter_add(0, idx, r) for r in vals.unbind(0)], 0)
+    out = vals.new_zeros(vals.shape[0], n)
+    for k in range(vals.shape[0]):
+        out[k].scatter_add_(0, idx, vals[k])
+    return out
 
 
 class _GatherRows(torch.autograd.Function):
@@ -264,7 +278,7 @@ def _transmittance(alpha, seg_first):
     accumulated in float64 (pairs of all pixels share one cumsum)."""
     log1m = torch.log1p(-alpha).to(torch.float64)
     excl = torch.cumsum(log1m, 0) - log1m
-    return torch.exp(excl - excl.index_select(0, seg_first)).to(alpha.dtype)
+    return torch.exp((excl - excl.index_select(0, seg_first)).to(alpha.dtype))
 
 
 class _RasterizePairs(torch.autograd.Function):
@@ -276,7 +290,9 @@ class _RasterizePairs(torch.autograd.Function):
     def forward(ctx, feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha):
         alpha, _, _, _, _ = _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha)
         w = alpha * _transmittance(alpha, seg_first)
-        vals = torch.cat([feats[FEAT_COLOR], feats[FEAT_DEPTH], torch.ones_like(w)[None]], 0) * w
+        vals = torch.empty(5, w.shape[0], dtype=w.dtype, device=w.device)
+        torch.mul(feats[6:10], w, out=vals[:4])
+        vals[4] = w
         out = _scatter_rows(vals, pix, P)
         ctx.save_for_backward(feats, uv, pix, seg_first, seg_last)
         ctx.rules = (sigma_extent, min_alpha, max_alpha)
@@ -301,7 +317,13 @@ class _RasterizePairs(torch.autograd.Function):
         g_mx = -2.0 * g_maha * (feats[2] * dx + feats[3] * dy)
         g_my = -2.0 * g_maha * (feats[3] * dx + feats[4] * dy)
         g_o = g_alpha * g
-        g_feats = torch.cat([torch.stack([g_mx, g_my, gA, gB, gC, g_o], 0), w * G[:4]], 0)
+        if torch.is_grad_enabled():
+            g_feats = torch.cat([torch.stack([g_mx, g_my, gA, gB, gC, g_o], 0), w * G[:4]], 0)
+        else:
+            g_feats = torch.empty_like(feats)
+            for k, row in enumerate((g_mx, g_my, gA, gB, gC, g_o)):
+                g_feats[k] = row
+            torch.mul(G[:4], w, out=g_feats[6:10])
         return g_feats, None, None, None, None, None, None, None, None
 
 
