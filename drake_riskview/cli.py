@@ -181,6 +181,29 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_benchmark(args) -> int:
+    """``drake-riskview benchmark``: scenes × seeds of closed-loop runs and the paper's tables."""
+    from drake_riskview import experiments
+
+    try:
+        spec = experiments.load_spec(args.spec)
+        out_dir = Path(args.out) if args.out else Path("runs") / f"benchmark_{spec.name}"
+        res = experiments.run_benchmark(spec, out_dir, seeds=args.seeds, quick=args.quick,
+                                        ray_address=args.ray, ray_workers=args.ray_workers,
+                                        progress=not args.no_progress)
+    except RiskviewError as e:
+        print(f"drake-riskview: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    n_fail = len(res["tables"]["failures"])
+    print(f"{len(res['records'])} runs, {n_fail} not reaching the goal or with errors; tables in "
+          f"{out_dir / 'tables.md'}", file=sys.stderr)
+    print(out_dir.resolve())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="drake-riskview", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -193,6 +216,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--drive-only", action="store_true",
                    help="only drive along the reference path and save frames (no closed loop)")
     r.set_defaults(func=cmd_run)
+    b = sub.add_parser("benchmark", help="run a benchmark (scenes x seeds) and write the paper's tables")
+    b.add_argument("--spec", help="benchmark spec YAML (default: models/benchmarks/paper.yaml)")
+    b.add_argument("--out", help="output folder (default: runs/benchmark_<spec name>)")
+    b.add_argument("--seeds", type=int, help="number of seeds per scene (default: the spec's list)")
+    b.add_argument("--ray", metavar="ADDRESS",
+                   help="run each job as a Ray task on this cluster ('local' starts one here)")
+    b.add_argument("--ray-workers", type=int, default=2, help="CPUs of a --ray local cluster")
+    b.add_argument("--quick", action="store_true", help="short settings (the spec's quick_* overrides)")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_benchmark)
     return p
 
 

@@ -1,0 +1,755 @@
+"""Benchmark sweeps: closed-loop runs over scenes × seeds, baselines, and the paper's tables.
+
+A benchmark (`config.BenchmarkSpec`, read from models/benchmarks/*.yaml) lists scenes (a scenario
+file plus YAML overrides) and seeds. Each (scene, seed) job
+
+1. runs Algorithm 1 with `loop.run_scenario` into ``<out>/runs/<scene>_s<seed>/`` (the job seed
+   sets ``mapping.seed`` and ``nbv.seed``; torch uses ``eval.torch_threads`` threads, so a job
+   gives the same numbers in-process and on a Ray worker), and
+2. evaluates the finished run (`evaluate_run`, written to ``eval.json`` beside the run's files):
+
+   - paths: the executed path ("ours"), the ground-truth shortest path ("shortest"), and the
+     distance-only A* baseline on the final learned map ("distance_only": cells whose x-y
+     distance to every splat mean in the body slab is >= the robot radius; no AV@R, no
+     unknown-space rule; one global plan on the *final* map, not a closed loop); each with
+     length, AV@R safety on the final map, true clearance and collisions (ground truth), and
+     the independent 1σ-ellipsoid audit (`metrics.audit_path_ellipsoids`);
+   - reconstruction: PSNR / SSIM / depth MAE / LPIPS of the final map against Drake's renders
+     at held-out poses sampled in corridors of radius R around the executed path, in
+     ground-truth free space, random yaw (seeded);
+   - NBV: the in-loop % EIG gain of the optimised over the nominal views (metrics.json), and
+     the NBV variants (ours, nominal, random, 36-bin sweep, global unmasked FisherRF)
+     re-scored with our objective on the final map (with its Fisher prior) at up to
+     ``eval.nbv_max_views`` of the executed NBV waypoints — not whole loops per variant;
+   - per-stage timings (the loop's stages and the evaluation's).
+
+A failing job is recorded (status, error) and the sweep goes on. `run_benchmark` runs jobs
+in-process or as Ray tasks (``ray_address``: an address, or "local" for a local cluster of
+``ray_workers`` CPUs) and writes ``tables.md``, ``table_*.csv`` and ``results.json``
+atomically into the output folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drake_riskview.atomic import write_json, write_text
+from drake_riskview.config import (
+    MODELS_DIR,
+    BenchmarkSpec,
+    EvalConfig,
+    Scenario,
+    dump_scenario,
+    load_scenario,
+    resolve_path,
+)
+from drake_riskview.errors import ConfigError
+
+BENCHMARKS_DIR = MODELS_DIR / "benchmarks"
+DEFAULT_SPEC = BENCHMARKS_DIR / "paper.yaml"
+PATH_METHODS = ("shortest", "distance_only", "ours")
+METHOD_LABELS = {"shortest": "Shortest (ground truth)", "distance_only": "Distance-only A* (final map)",
+                 "ours": "Ours (executed)"}
+
+
+# ------------------------------------------------------------------------------------------------
+# Specs and jobs
+# ------------------------------------------------------------------------------------------------
+def load_spec(path=None) -> BenchmarkSpec:
+    """Read a `BenchmarkSpec` YAML (unknown keys are errors); default models/benchmarks/paper.yaml."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    path = Path(DEFAULT_SPEC if path is None else path)
+    if not path.is_file():
+        raise ConfigError(f"benchmark spec {path} does not exist; shipped specs are in {BENCHMARKS_DIR}")
+    try:
+        spec = yaml_load_typed(schema=BenchmarkSpec, filename=str(path))
+    except Exception as e:
+        raise ConfigError(f"cannot read benchmark spec {path}: {e}\n(check the keys against "
+                          f"BenchmarkSpec / BenchmarkScene / EvalConfig in drake_riskview/config.py)") from None
+    if not spec.scenes:
+        raise ConfigError(f"benchmark spec {path} lists no scenes; add entries under 'scenes:'")
+    names = [s.name for s in spec.scenes]
+    if any(not n for n in names) or len(set(names)) != len(names):
+        raise ConfigError(f"benchmark spec {path}: every scene needs a unique, non-empty name, got {names}")
+    spec_dir = str(path.resolve().parent)
+    for s in spec.scenes:  # scenario paths are relative to the spec file
+        if s.scenario and not s.scenario.startswith("package://") and not Path(s.scenario).is_absolute():
+            s.scenario = str(Path(spec_dir) / s.scenario)
+    return spec
+
+
+def _merge_yaml(obj, schema, text: str, what: str):
+    from pydrake.common.yaml import yaml_load_typed
+
+    if not text.strip():
+        return obj
+    try:
+        return yaml_load_typed(schema=schema, data=text, defaults=obj)
+    except Exception as e:
+        raise ConfigError(f"bad overrides for {what}: {e}") from None
+
+
+@dataclass
+class Job:
+    """One (scene, seed) run: everything a worker needs, picklable (no Drake objects)."""
+
+    scene: str
+    seed: int
+    out_dir: str
+    scenario_yaml: str = ""  # the scenario as run (dump_scenario); empty when `error` is set
+    source_dir: str = ""
+    eval_cfg: EvalConfig = field(default_factory=EvalConfig)
+    max_wall_time: float | None = None
+    error: str = ""  # set when the scenario could not even be built (the job is recorded as failed)
+
+
+def make_jobs(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, quick: bool = False) -> list[Job]:
+    """The jobs of `spec` (scenes × seeds; ``seeds`` = N takes the first N of spec.seeds, or
+    0..N−1 when the spec lists fewer). Scenario errors become failed jobs, never exceptions."""
+    seed_list = list(spec.seeds)
+    if seeds is not None:
+        if seeds < 1:
+            raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+        seed_list = (seed_list + [s for s in range(seeds) if s not in seed_list])[:seeds] \
+            if len(seed_list) < seeds else seed_list[:seeds]
+    ev = spec.eval
+    if quick:
+        ev = _merge_yaml(dataclasses.replace(ev), EvalConfig, spec.quick_eval, "quick_eval")
+    out = Path(out_dir)
+    jobs = []
+    for entry in spec.scenes:
+        for seed in seed_list:
+            job = Job(scene=entry.name, seed=int(seed), out_dir=str(out / "runs" / f"{entry.name}_s{seed}"),
+                      eval_cfg=ev, max_wall_time=spec.max_wall_time_per_run or None)
+            try:
+                sc = load_scenario(resolve_path(Scenario(), entry.scenario) if entry.scenario
+                                   else None)
+                sc = _merge_yaml(sc, Scenario, entry.overrides, f"scene {entry.name}")
+                sc = _merge_yaml(sc, Scenario, spec.overrides, "spec overrides")
+                if quick:
+                    sc = _merge_yaml(sc, Scenario, spec.quick_overrides, "quick_overrides")
+                sc.name = entry.name
+                sc.mapping.seed = int(seed)
+                sc.nbv.seed = int(seed)
+                job.scenario_yaml, job.source_dir = dump_scenario(sc), sc.source_dir
+            except Exception as e:
+                job.error = f"{type(e).__name__}: {e}"
+            jobs.append(job)
+    return jobs
+
+
+def job_scenario(job: Job) -> Scenario:
+    sc = load_scenario(data=job.scenario_yaml)
+    sc.source_dir = job.source_dir
+    return sc
+
+
+# ------------------------------------------------------------------------------------------------
+# One job
+# ------------------------------------------------------------------------------------------------
+def run_job(job: Job) -> dict:
+    """Run one job (closed loop + evaluation) and return its record; never raises.
+
+    The record holds scene, seed, status, reason, error, out_dir, wall_time_s, metrics (the
+    loop's metrics.json) and eval (`evaluate_run`)."""
+    import torch
+
+    t0 = time.perf_counter()
+    rec = {"scene": job.scene, "seed": job.seed, "out_dir": job.out_dir, "status": "failed",
+           "reason": "", "error": job.error, "metrics": {}, "eval": {}}
+    if job.error:
+        rec["reason"] = "scenario could not be built"
+        return rec
+    torch.set_num_threads(max(1, int(job.eval_cfg.torch_threads)))
+    torch.manual_seed(job.seed)
+    try:
+        from drake_riskview.loop import run_scenario
+
+        scenario = job_scenario(job)
+        stash = {}
+        cores = _stashing_cores(scenario, stash)
+        m = run_scenario(scenario, job.out_dir, progress=False, cores=cores,
+                         max_wall_time=job.max_wall_time)
+        rec["metrics"] = _plain(m)
+        rec["status"], rec["reason"] = m.get("status", "unknown"), m.get("reason", "")
+        if rec["status"] == "failed":
+            rec["error"] = rec["reason"]
+        try:
+            rec["eval"] = evaluate_run(scenario, job.out_dir, job.eval_cfg, seed=job.seed,
+                                       mapper=stash.get("core"), observed=stash.get("observed"))
+        except Exception as e:
+            rec["eval"] = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+        write_json(Path(job.out_dir) / "eval.json", _plain(rec["eval"]))
+    except Exception as e:
+        rec["error"] = f"{type(e).__name__}: {e}"
+        rec["traceback"] = traceback.format_exc()
+    rec["wall_time_s"] = time.perf_counter() - t0
+    return _plain(rec)
+
+
+def _stashing_cores(scenario: Scenario, stash: dict):
+    """default_cores whose mapping core is kept in `stash` (the final map keeps its Fisher
+    prior in memory, which map.ply does not store)."""
+    from drake_riskview.robot import X_BC_from_config, pinhole_from_config
+    from drake_riskview.scenes import scene_geometry
+    from drake_riskview.systems.cores import default_cores
+
+    try:
+        geometry = scene_geometry(scenario)
+    except Exception:
+        return None  # run_scenario reports the failure itself
+    cores = default_cores(scenario, geometry.bounds_min, geometry.bounds_max,
+                          camera=pinhole_from_config(scenario.camera),
+                          X_BC=X_BC_from_config(scenario.camera))
+    make = cores.make_mapping_core
+
+    def make_and_keep():
+        core, observed = make()
+        stash["core"], stash["observed"] = core, observed
+        return core, observed
+
+    return dataclasses.replace(cores, make_mapping_core=make_and_keep)
+
+
+def _splat_obstacles(gmap, scenario: Scenario, min_opacity: float):
+    """(means, scales, quats, opacities) of the splats that count as obstacles (as in the risk
+    field: opacity >= min_opacity, mean above risk.ground_ignore_below)."""
+    from drake_riskview.systems.cores import splat_arrays_np
+
+    means, scales, opac, quats = splat_arrays_np(gmap)
+    keep = (opac >= min_opacity) & (means[:, 2] >= scenario.risk.ground_ignore_below)
+    return means[keep], scales[keep], None if quats is None else quats[keep], opac[keep]
+
+
+def distance_only_path(means, scenario: Scenario, grid2, start, goal) -> np.ndarray | None:
+    """The "no AV@R" baseline: 8-connected A* over the cells of `grid2` whose x-y distance to
+    every obstacle splat mean inside the body slab is >= the robot radius. [K, 2] or None."""
+    from scipy.spatial import cKDTree
+
+    from drake_riskview.planning import astar
+
+    r = scenario.robot
+    slab = means[(means[:, 2] >= r.body_z_min) & (means[:, 2] <= r.body_z_max)]
+    pts = grid2.points()[:, :2]
+    if len(slab):
+        d, _ = cKDTree(slab[:, :2]).query(pts)
+    else:
+        d = np.full(len(pts), np.inf)
+    passable = (d >= r.radius).reshape(grid2.shape)
+    s, g = (tuple(int(i) for i in grid2.world_to_index(np.asarray(p, float)[:2])) for p in (start, goal))
+    if not (grid2.contains_index(np.array(s)) and grid2.contains_index(np.array(g))):
+        return None
+    passable[g] = True
+    cells, _, _, _ = astar(passable, s, g, grid2.spacing, 8)
+    if cells is None:
+        return None
+    return grid2.index_to_world(np.asarray(cells))[:, :2]
+
+
+def evaluate_run(scenario: Scenario, run_dir, cfg: EvalConfig, *, seed: int = 0, mapper=None,
+                 observed=None) -> dict:
+    """The benchmark's evaluation of a finished run folder (see the module docstring).
+
+    `mapper` (the run's mapping core) gives the final map with its Fisher prior; without it
+    the map is read from map.ply (prior zero). Every part that fails is recorded under
+    ``errors`` and the rest is still computed."""
+    from drake_riskview import metrics as M
+    from drake_riskview.groundtruth import GroundTruth, scenario_ground_truth
+    from drake_riskview.scenes import scene_geometry
+    from drake_riskview.systems.cores import risk_from_map, risk_grid
+
+    run_dir = Path(run_dir)
+    timings: dict[str, float] = {}
+    ev: dict = {"errors": [], "timings": timings, "paths": {}, "reconstruction": {}, "nbv": {}}
+
+    def timed(name, fn):
+        t0 = time.perf_counter()
+        try:
+            return fn()
+        except Exception as e:
+            ev["errors"].append(f"{name}: {type(e).__name__}: {e}")
+            return None
+        finally:
+            timings[f"eval_{name}"] = time.perf_counter() - t0
+
+    r = scenario.robot
+    ref = np.asarray(scenario.reference_waypoints, float)[:, :2]
+    geometry = scene_geometry(scenario)
+    gt = GroundTruth.from_geometry(geometry)
+    sgt = timed("ground_truth", lambda: scenario_ground_truth(scenario, gt))
+    executed = np.load(run_dir / "executed_path.npy")[:, 1:3]
+    executed = M.dedupe_path(executed)
+    gmap = None
+    if mapper is not None and len(mapper.map):
+        gmap = mapper.map
+    elif (run_dir / "map.ply").is_file():
+        from drake_riskview.splats import load_ply
+
+        gmap = load_ply(run_dir / "map.ply")
+    grid3 = risk_grid(scenario, geometry.bounds_min, geometry.bounds_max)
+    rf = timed("risk_field", lambda: risk_from_map(gmap, scenario, grid3)) if gmap is not None else None
+    min_op = scenario.risk.min_opacity if cfg.audit_min_opacity < 0 else cfg.audit_min_opacity
+    obst = _splat_obstacles(gmap, scenario, min_op) if gmap is not None else None
+    ev["splats"] = 0 if gmap is None else len(gmap)
+    ev["audit_splats"] = 0 if obst is None else len(obst[0])
+
+    def clearance_fn(p):
+        return gt.body_clearance(p, r.body_z_min, r.body_z_max, scenario.scene.gt_height_step)
+
+    paths = {"ours": executed}
+    if sgt is not None:
+        paths["shortest"] = np.asarray(sgt.shortest.path, float)[:, :2]
+    if cfg.distance_only_astar and obst is not None:
+        p = timed("distance_only_astar",
+                  lambda: distance_only_path(obst[0], scenario, grid3.project_2d(), ref[0], ref[-1]))
+        if p is not None:
+            paths["distance_only"] = p
+        else:
+            ev["errors"].append("distance_only_astar: no path on the final map")
+    for name, path in paths.items():
+        def one(path=path):
+            m = M.evaluate_path(path, alpha_fn=None if rf is None else rf.at, clearance_fn=clearance_fn,
+                                robot_radius=r.radius)
+            m["goal_reached"] = M.goal_reached(path, ref[-1], scenario.loop.goal_tolerance)
+            if obst is not None:
+                a = M.audit_path_ellipsoids(path, obst[0], obst[1], robot_radius=r.radius,
+                                            quats=obst[2], body_z=(r.body_z_min, r.body_z_max),
+                                            iterations=cfg.audit_iterations)
+                m.update({f"audit_{k}": v for k, v in a.items() if k != "segment_collides"})
+            return m
+
+        res = timed(f"path_{name}", one)
+        if res is not None:
+            ev["paths"][name] = res
+    if gmap is not None and cfg.views_per_radius > 0 and cfg.corridor_radii:
+        timed("reconstruction", lambda: ev["reconstruction"].update(
+            _reconstruction(scenario, gmap, executed, sgt, cfg, seed)))
+    nbv_csv = run_dir / "nbv.csv"
+    if gmap is not None and cfg.nbv_max_views > 0 and nbv_csv.is_file() and rf is not None:
+        timed("nbv_variants", lambda: ev["nbv"].update(
+            _nbv_variants(scenario, gmap, rf, observed, nbv_csv, cfg, seed)))
+    return ev
+
+
+def _reconstruction(scenario, gmap, executed, sgt, cfg: EvalConfig, seed: int) -> dict:
+    import torch
+
+    from drake_riskview import metrics as M
+    from drake_riskview.metrics_image import lpips_status
+    from drake_riskview.render import render_map
+    from drake_riskview.robot import RgbdRig
+
+    rig = RgbdRig(scenario)
+    camera = rig.camera
+    free_fn = None
+    if sgt is not None:
+        grid, occ = sgt.grid, np.asarray(sgt.occupied, bool)
+
+        def free_fn(p):
+            idx = grid.world_to_index(p)
+            inside = grid.contains_index(idx)
+            out = np.zeros(len(p), dtype=bool)
+            ii = idx[inside]
+            out[inside] = ~occ[ii[:, 0], ii[:, 1]]
+            return out
+
+    def render_gt(x, y, yaw):
+        return rig.render(x, y, yaw)
+
+    def render_pred(X_WC):
+        with torch.no_grad():
+            o = render_map(gmap, camera, torch.as_tensor(X_WC, dtype=gmap.means.dtype), scenario.render)
+        return o.rgb.detach().cpu().numpy(), o.depth.detach().cpu().numpy()
+
+    rng = np.random.default_rng([int(cfg.seed), int(seed)])
+    lp_ok, lp_note = lpips_status()
+    out = {"lpips_status": lp_note if not lp_ok else "ok", "radii": {}}
+    for R in cfg.corridor_radii:
+        poses = M.sample_corridor_poses(executed, float(R), cfg.views_per_radius, rng,
+                                        band=cfg.corridor_band, free_fn=free_fn)
+        q = M.reconstruction_quality(render_gt, render_pred, poses, near=scenario.camera.near,
+                                     far=scenario.camera.far, with_lpips=cfg.lpips and lp_ok)
+        if not (cfg.lpips and lp_ok):
+            q["lpips_note"] = lp_note if cfg.lpips else "skipped: eval.lpips is false"
+        out["radii"][f"{float(R):g}"] = q
+    return out
+
+
+def _read_nbv_csv(path) -> list[dict]:
+    lines = Path(path).read_text().strip().splitlines()
+    head = lines[0].split(",")
+    return [dict(zip(head, (float(v) for v in ln.split(",")))) for ln in lines[1:] if ln]
+
+
+def _nbv_variants(scenario, gmap, rf, observed, nbv_csv, cfg: EvalConfig, seed: int) -> dict:
+    """Re-score NBV variants on the final map at up to cfg.nbv_max_views executed NBV
+    waypoints: each view's mask is the forward mask of the rest of its local path (the
+    executed NBV waypoints of the same plan), weights the proximity weights on the final safe
+    set; EIG is our objective with the final map's Fisher prior."""
+    from drake_riskview import eig as eig_mod
+    from drake_riskview import metrics as M
+    from drake_riskview import nbv as nbv_mod
+    from drake_riskview.planning import forward_mask
+    from drake_riskview.robot import X_BC_from_config, pinhole_from_config
+    from drake_riskview.systems.cores import observed_free_2d
+
+    recs = _read_nbv_csv(nbv_csv)
+    if not recs:
+        return {"views": 0}
+    n = min(cfg.nbv_max_views, len(recs))
+    pick = np.unique(np.linspace(0, len(recs) - 1, n).round().astype(int))
+    camera, X_BC = pinhole_from_config(scenario.camera), X_BC_from_config(scenario.camera)
+    grid2, c, pc = rf.planning_grid, scenario.nbv, scenario.planning
+    safe = rf.values >= pc.gamma
+    free = observed_free_2d(observed, grid2, (scenario.robot.body_z_min, scenario.robot.body_z_max))
+    if free is not None and scenario.risk.unknown_is_unsafe:
+        safe = safe & free
+    means = gmap.means.detach().double().cpu().numpy()
+    fns = {
+        "ours": lambda *a: nbv_mod.select_view(*a, c, render_cfg=scenario.render),
+        "nominal": lambda *a: nbv_mod.nominal_view(*a, c, render_cfg=scenario.render),
+        "random": lambda *a, i=0: nbv_mod.random_view(*a, c, seed=i, render_cfg=scenario.render),
+        "sweep36": lambda *a: nbv_mod.sweep_view(*a, c, n_bins=36, render_cfg=scenario.render),
+        "global_fisherrf": lambda *a: nbv_mod.global_fisherrf_view(*a, c, n_bins=36,
+                                                                   render_cfg=scenario.render),
+    }
+    unknown = [v for v in cfg.nbv_variants if v not in fns]
+    if unknown:
+        raise ConfigError(f"eval.nbv_variants: unknown {unknown}; use {sorted(fns)}")
+    eigs = {v: [] for v in cfg.nbv_variants}
+    nominal = []
+    secs = {v: 0.0 for v in cfg.nbv_variants}
+    for j, i in enumerate(pick):
+        r = recs[i]
+        p = np.array([r["x_m"], r["y_m"]])
+        rest = np.array([[q["x_m"], q["y_m"]] for q in recs
+                         if q["plan_id"] == r["plan_id"] and q["k"] >= r["k"]])
+        a = rf.at(rest)
+        a = np.where(np.isfinite(a), a, np.where(a > 0, a, 0.0))
+        mask = np.asarray(forward_mask(rest, a, pc.mask_beta1, pc.mask_beta2).contains(means), bool)
+        w = eig_mod.proximity_weights(grid2, safe, p, means, c.weight_a, c.weight_b,
+                                      c.unreachable_distance)
+        args = (gmap, p, float(r["nominal_yaw_rad"]), camera, X_BC, mask, w)
+        for v in cfg.nbv_variants:
+            t0 = time.perf_counter()
+            res = fns[v](*args, i=int(seed) * 100003 + j) if v == "random" else fns[v](*args)
+            secs[v] += time.perf_counter() - t0
+            eigs[v].append(float(res.eig))
+            if v == cfg.nbv_variants[0]:
+                nominal.append(float(res.nominal_eig))
+    out = {"views": int(len(pick)), "nominal_eig": nominal, "eig": eigs, "seconds": secs,
+           "gain_pct": {v: M.eig_gain_pct(eigs[v], nominal) for v in cfg.nbv_variants}}
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Sweeps
+# ------------------------------------------------------------------------------------------------
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc="benchmark", unit="run", file=sys.stderr, dynamic_ncols=True)
+    except ImportError:
+        return None
+
+
+def run_jobs_serial(jobs: list[Job], *, job_fn=run_job, progress: bool = True) -> list[dict]:
+    """Run jobs one after another in this process (records in job order)."""
+    bar = _progress(len(jobs), progress)
+    out = []
+    for job in jobs:
+        if bar is not None:
+            bar.set_postfix_str(f"{job.scene} s{job.seed}", refresh=True)
+        out.append(_safe(job_fn, job))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return out
+
+
+def _safe(job_fn, job: Job) -> dict:
+    try:
+        return job_fn(job)
+    except Exception as e:  # job_fn should not raise; a custom one might
+        return {"scene": job.scene, "seed": job.seed, "out_dir": job.out_dir, "status": "failed",
+                "reason": "job raised", "error": f"{type(e).__name__}: {e}", "metrics": {}, "eval": {}}
+
+
+def run_jobs_ray(jobs: list[Job], address: str, *, workers: int = 2, job_fn=run_job,
+                 progress: bool = True) -> list[dict]:
+    """Run each job as a Ray task (1 CPU each). ``address`` "local" starts a local cluster with
+    `workers` CPUs (shut down afterwards); anything else is passed to ``ray.init(address=...)``.
+    Records come back in job order."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--ray needs the 'ray' package: pip install -e '.[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=int(workers), include_dashboard=False, log_to_driver=False,
+                     configure_logging=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(_safe)
+        refs = [task.remote(job_fn, j) for j in jobs]
+        index = {ref: i for i, ref in enumerate(refs)}
+        out: list = [None] * len(jobs)
+        bar = _progress(len(jobs), progress)
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                i = index[ref]
+                try:
+                    out[i] = ray.get(ref)
+                except Exception as e:  # a worker died
+                    j = jobs[i]
+                    out[i] = {"scene": j.scene, "seed": j.seed, "out_dir": j.out_dir, "status": "failed",
+                              "reason": "ray task failed", "error": f"{type(e).__name__}: {e}",
+                              "metrics": {}, "eval": {}}
+                if bar is not None:
+                    bar.update(1)
+        if bar is not None:
+            bar.close()
+        return out
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, quick: bool = False,
+                  ray_address: str | None = None, ray_workers: int = 2, progress: bool = True,
+                  job_fn=run_job) -> dict:
+    """Run every job of `spec`, write the tables into `out_dir`, return {records, tables, files}."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    jobs = make_jobs(spec, out, seeds=seeds, quick=quick)
+    write_json(out / "status.json", {"state": "running", "jobs": len(jobs), "spec": spec.name})
+    if ray_address:
+        records = run_jobs_ray(jobs, ray_address, workers=ray_workers, job_fn=job_fn, progress=progress)
+    else:
+        records = run_jobs_serial(jobs, job_fn=job_fn, progress=progress)
+    tables = build_tables(records)
+    files = write_tables(tables, records, out, title=f"{spec.name}{' (quick)' if quick else ''}",
+                         wall_time_s=time.perf_counter() - t0)
+    failed = [r for r in records if r.get("status") == "failed" or r.get("error")]
+    write_json(out / "status.json", {"state": "done", "jobs": len(jobs), "failed": len(failed),
+                                     "spec": spec.name, "wall_time_s": time.perf_counter() - t0,
+                                     "files": files})
+    return {"records": records, "tables": tables, "files": files}
+
+
+# ------------------------------------------------------------------------------------------------
+# Tables
+# ------------------------------------------------------------------------------------------------
+def _mean(vals):
+    v = [float(x) for x in vals if x is not None and isinstance(x, (int, float)) and math.isfinite(x)]
+    return float(np.mean(v)) if v else None
+
+
+def _pct(a, b):
+    """100 (a − b) / |b|, None when undefined."""
+    if a is None or b is None or b == 0:
+        return None
+    return 100.0 * (a - b) / abs(b)
+
+
+def _scenes(records):
+    seen = []
+    for r in records:
+        if r["scene"] not in seen:
+            seen.append(r["scene"])
+    return seen
+
+
+def build_tables(records: list[dict]) -> dict[str, list[dict]]:
+    """Rows of the tables (values averaged over the seeds of a scene; None = not available):
+
+    paths: scene, method, path length, Δ length % vs shortest, AV@R mean / min on the final
+      map, Δ safety % (AV@R mean) vs shortest, true min clearance, ground-truth collisions,
+      1σ-audit collisions, goal reached (fraction of seeds);
+    reconstruction: scene, corridor radius, views, PSNR, SSIM, depth MAE, LPIPS (or its note);
+    eig: scene, in-loop % gain (ours vs nominal), then final-map % gains of each NBV variant;
+    timings: scene, stage, mean seconds per run;
+    failures: scene, seed, status, error."""
+    tables = {"paths": [], "reconstruction": [], "eig": [], "timings": [], "failures": []}
+    for r in records:
+        ev_err = (r.get("eval") or {}).get("error") or "; ".join((r.get("eval") or {}).get("errors", []))
+        if r.get("status") != "goal_reached" or r.get("error") or ev_err:
+            tables["failures"].append({"scene": r["scene"], "seed": r["seed"], "status": r.get("status"),
+                                       "reason": r.get("reason", ""), "error": r.get("error") or "",
+                                       "eval_errors": ev_err or ""})
+    for scene in _scenes(records):
+        rs = [r for r in records if r["scene"] == scene]
+        evs = [r.get("eval") or {} for r in rs]
+        n = len(rs)
+
+        def path_val(method, key, evs=evs):
+            return _mean([(e.get("paths", {}).get(method) or {}).get(key) for e in evs])
+
+        short_len, short_safe = path_val("shortest", "path_length_m"), path_val("shortest", "safety_avar_mean_m")
+        for method in PATH_METHODS:
+            if not any(method in e.get("paths", {}) for e in evs):
+                continue
+            length, safe = path_val(method, "path_length_m"), path_val(method, "safety_avar_mean_m")
+            gr = [bool((e.get("paths", {}).get(method) or {}).get("goal_reached")) for e in evs
+                  if method in e.get("paths", {})]
+            if method == "ours":  # the run's own verdict (status goal_reached)
+                gr = [r.get("status") == "goal_reached" for r in rs]
+            tables["paths"].append({
+                "scene": scene, "method": METHOD_LABELS[method], "seeds": n,
+                "path_length_m": length, "length_vs_shortest_pct": _pct(length, short_len),
+                "avar_mean_m": safe, "avar_min_m": path_val(method, "safety_avar_min_m"),
+                "safety_vs_shortest_pct": _pct(safe, short_safe),
+                "true_min_clearance_m": path_val(method, "min_clearance_m"),
+                "gt_collisions": path_val(method, "collisions"),
+                "audit_1sigma_collisions": path_val(method, "audit_collisions"),
+                "goal_reached": _mean([float(g) for g in gr]),
+            })
+        radii = []
+        for e in evs:
+            for R in (e.get("reconstruction", {}).get("radii") or {}):
+                if R not in radii:
+                    radii.append(R)
+        for R in sorted(radii, key=float):
+            qs = [(e.get("reconstruction", {}).get("radii") or {}).get(R) or {} for e in evs]
+            lp = _mean([q.get("lpips") for q in qs])
+            notes = {q.get("lpips_note") for q in qs if q.get("lpips") is None and q.get("lpips_note")}
+            tables["reconstruction"].append({
+                "scene": scene, "radius_m": float(R), "views": int(sum(q.get("views", 0) for q in qs)),
+                "psnr_db": _mean([q.get("psnr_db") for q in qs]), "ssim": _mean([q.get("ssim") for q in qs]),
+                "depth_mae_m": _mean([q.get("depth_mae_m") for q in qs]),
+                "lpips": lp if lp is not None else ("; ".join(sorted(notes)) or None),
+            })
+        row = {"scene": scene, "seeds": n,
+               "in_loop_views": _mean([(r.get("metrics") or {}).get("nbv_views") for r in rs]),
+               "in_loop_gain_pct": _mean([(r.get("metrics") or {}).get("eig_gain_pct") for r in rs]),
+               "in_loop_gain_mean_pct": _mean([(r.get("metrics") or {}).get("eig_gain_mean_pct") for r in rs]),
+               "final_map_views": _mean([e.get("nbv", {}).get("views") for e in evs])}
+        variants = []
+        for e in evs:
+            for v in (e.get("nbv", {}).get("gain_pct") or {}):
+                if v not in variants:
+                    variants.append(v)
+        for v in variants:
+            row[f"final_{v}_pct"] = _mean([(e.get("nbv", {}).get("gain_pct") or {}).get(v) for e in evs])
+        tables["eig"].append(row)
+        stages: dict[str, list] = {}
+        for r, e in zip(rs, evs):
+            for st, val in ((r.get("metrics") or {}).get("timings") or {}).items():
+                stages.setdefault(st, []).append(val.get("total_s") if isinstance(val, dict) else val)
+            for st, val in (e.get("timings") or {}).items():
+                stages.setdefault(st, []).append(val)
+            stages.setdefault("job_total", []).append(r.get("wall_time_s"))
+        for st, vals in stages.items():
+            tables["timings"].append({"scene": scene, "stage": st, "mean_s": _mean(vals)})
+    return tables
+
+
+_TITLES = {
+    "paths": "Table 1: path length and safety (AV@R on the final map; true clearance and collisions "
+             "from scene geometry; 1σ-ellipsoid audit on the final map). Δ % vs the ground-truth "
+             "shortest path: positive length = longer, positive safety = safer. Distance-only A* is "
+             "one global plan on the final learned map (not a closed loop).",
+    "reconstruction": "Table 2: reconstruction quality of the final map at held-out views in corridors "
+                      "of radius R around the executed path (ground-truth free space, random yaw).",
+    "eig": "Table 3: % EIG gain over the nominal view (heading along the path). In-loop: the views "
+           "chosen during the run, each on the map of its time. Final map: NBV variants re-scored "
+           "with our objective on the final map at executed NBV waypoints (not whole loops per "
+           "variant).",
+    "timings": "Per-stage timings (seconds per run, mean over seeds; loop stages from the run, "
+               "eval_* from the evaluation).",
+    "failures": "Runs that did not reach the goal or had errors (the sweep went on).",
+}
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "n/a"
+        return f"{v:.3g}" if abs(v) < 1e-2 and v != 0 else f"{v:.2f}"
+    return str(v).replace("|", "/").replace("\n", " ")
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """A GitHub Markdown table of `rows` (columns = keys of the first row, in order)."""
+    if not rows:
+        return "(none)\n"
+    cols = list(rows[0].keys())
+    for r in rows[1:]:
+        cols += [k for k in r if k not in cols]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    lines += ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rows: list[dict]) -> str:
+    import csv
+    import io
+
+    if not rows:
+        return ""
+    cols = list(rows[0].keys())
+    for r in rows[1:]:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: ("" if r.get(c) is None else r.get(c)) for c in cols})
+    return buf.getvalue()
+
+
+def write_tables(tables: dict, records: list[dict], out_dir, *, title: str = "benchmark",
+                 wall_time_s: float | None = None) -> list[str]:
+    """tables.md (all tables), table_<name>.csv, results.json (tables + raw records); atomic."""
+    out = Path(out_dir)
+    md = [f"# {title}\n", f"{len(records)} runs"
+          + (f", {wall_time_s:.0f} s wall time" if wall_time_s is not None else "") + ".\n"]
+    files = []
+    for name in ("paths", "reconstruction", "eig", "timings", "failures"):
+        md += [f"## {_TITLES[name]}\n", markdown_table(tables.get(name, []))]
+        write_text(out / f"table_{name}.csv", csv_table(tables.get(name, [])))
+        files.append(f"table_{name}.csv")
+    write_text(out / "tables.md", "\n".join(md))
+    write_json(out / "results.json", _plain({"title": title, "wall_time_s": wall_time_s,
+                                             "tables": tables, "records": records}))
+    return ["tables.md", *files, "results.json"]
+
+
+def _plain(x):
+    """JSON-safe copy (numpy → Python, non-finite floats → None)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    return x
