@@ -26,15 +26,14 @@ from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
 from drake_riskview.render import (
-    FEAT_COLOR, FEAT_CONIC, FEAT_DEPTH, FEAT_MEAN2D, FEAT_OPACITY, PairCapture, project_gaussians,
-    rasterize_projected, render_gaussians,
+    FEAT_COLOR, FEAT_CONIC, FEAT_DEPTH, FEAT_MEAN2D, FEAT_OPACITY, PairCapture, _gather_rows, _scatter_rows,
+    project_gaussians, rasterize_projected, render_gaussians,
 )
 from drake_riskview.splats import GaussianMap
 
 PARAM_SETS = {"fast": ("means", "opacities"), "full": ("means", "opacities", "colors", "log_scales")}
 # Geometric feature columns (mean2d, conic, depth) that means / log-scales act through.
 _GEO_COLS = [FEAT_MEAN2D.start, FEAT_MEAN2D.start + 1, *range(FEAT_CONIC.start, FEAT_CONIC.stop), FEAT_DEPTH.start]
-_CHUNK = 1 << 18  # pairs per chunk of the per-pair chain rule (bounds temporary memory)
 
 
 def _keys(param_set: str) -> tuple[str, ...]:
@@ -111,8 +110,12 @@ def fisher_diagonal(
             gs = [torch.zeros_like(t) if g is None else g for g, t in zip(gs, thetas)]
             rows.append(torch.cat([g[proj.index] for g in gs], 1))
         jac = torch.stack(rows, 1)  # [n, 6, 3 + S]
-        acc = {k: torch.zeros(n, out[k].shape[1], dtype=dtype, device=dev) for k in keys}
-        sid, M = cap.sid, cap.sid.shape[0]
+        # Per-pair chain rule, feature-major: g_θk = Σ_a g_a J[sid, a, k], with the Jacobian
+        # entries gathered per pair once (1-D gathers, reused for all channels).
+        sid = cap.sid
+        n_theta = jac.shape[2]
+        jac_pairs = _gather_rows(jac.reshape(n, -1).T.contiguous(), sid)  # [6·(3+S), M]
+        rows = None  # per pair: squared gradients of (θ..., opacity, colour) summed over channels
         for ch, weight in enumerate(cw):
             if weight == 0.0:
                 continue
@@ -120,16 +123,22 @@ def fisher_diagonal(
                 (rgb, depth), cap.feats, grad_outputs=_grad_outputs(rgb, depth, ch),
                 retain_graph=True, create_graph=create_graph,
             )  # [FEAT_DIM, M]: pixel gradient of channel ch w.r.t. each pair's features
-            acc["opacities"] = acc["opacities"].index_add(0, sid, weight * gp[FEAT_OPACITY].T ** 2)
-            if "colors" in keys and ch < 3:
-                acc["colors"] = acc["colors"].index_add(0, sid, weight * gp[FEAT_COLOR].T ** 2)
-            g_geo = gp[_GEO_COLS].T  # [M, 6]
-            for c0 in range(0, M, _CHUNK):
-                s = slice(c0, min(M, c0 + _CHUNK))
-                g_theta = torch.einsum("ma,mak->mk", g_geo[s], jac.index_select(0, sid[s]))
-                acc["means"] = acc["means"].index_add(0, sid[s], weight * g_theta[:, :3] ** 2)
-                if "log_scales" in keys:
-                    acc["log_scales"] = acc["log_scales"].index_add(0, sid[s], weight * g_theta[:, 3:] ** 2)
+            g_theta = []
+            for k in range(n_theta):
+                t = None
+                for a, c in enumerate(_GEO_COLS):
+                    term = gp[c] * jac_pairs[a * n_theta + k]
+                    t = term if t is None else t + term
+                g_theta.append(t)
+            sq = torch.stack(g_theta + [gp[FEAT_OPACITY.start]] + [gp[FEAT_COLOR.start + i] for i in range(3)], 0)
+            sq = sq * sq if weight == 1.0 else weight * sq * sq
+            rows = sq if rows is None else rows + sq
+        per_splat = _scatter_rows(rows, sid, n).T  # [n, 3 + S + 4]
+        acc = {"means": per_splat[:, :3], "opacities": per_splat[:, n_theta: n_theta + 1]}
+        if "colors" in keys:
+            acc["colors"] = per_splat[:, n_theta + 1:]
+        if "log_scales" in keys:
+            acc["log_scales"] = per_splat[:, 3:n_theta]
     for k in keys:
         out[k] = out[k].index_add(0, proj.index, acc[k])
     return out
