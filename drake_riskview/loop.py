@@ -8,12 +8,20 @@ output folder (each file atomically):
   status.json     how far it got: state, reason, reference waypoint reached, sim/wall time,
                   which outputs were written (and why any failed); written first and updated
   metrics.json    goal_reached, collisions, min_clearance_m, path_length_m, shortest_path_...,
-                  safety_avar_mean_m, shortest_safety_avar_mean_m, wall_time_s, timings, ...
+                  safety_avar_mean_m, shortest_safety_avar_mean_m, wall_time_s, timings,
+                  eig_optimized / eig_nominal (per NBV waypoint), eig_gain_pct, ...
   executed_path.csv / .npy   t, x, y, yaw of the base (one row per control tick)
+  nbv.csv         one row per NBV decision: position, chosen and nominal yaw, their EIG
   map.ply         the final Gaussian-splat map (standard 3DGS layout)
-  topdown.png, risk.png, eig.png   figures (figures.py)
+  topdown.png     ground truth over the final risk heat map, reference / shortest / executed
+                  paths, proxy subgoals; risk.png, eig.png (figures.py)
   scenario.yaml   the scenario as run
-  meshcat.html    the recorded run (with meshcat=True)
+  meshcat.html    the recorded run (with meshcat=True; viz.RunRecorder)
+
+The "shortest" baseline is the ground-truth 8-connected grid shortest path, shortcut to an
+any-angle path (metrics.shortcut_path) so that its length is comparable with the executed
+any-angle path; the grid path's length is kept as ``shortest_grid_path_length_m``. Both paths'
+AV@R safety is measured on the same final map.
 """
 
 from __future__ import annotations
@@ -153,24 +161,15 @@ def _scene_ground_truth(scenario: Scenario, geometry):
         sgt = gt_mod.scenario_ground_truth(scenario, gt)
         occupancy = (sgt.grid, sgt.occupied)
         shortest = np.asarray(sgt.shortest.path, float)[:, :2]
-        try:  # any-angle shortcut of the 8-connected grid path (see metrics.shortcut_path)
-            from scipy import ndimage
-
+        try:  # any-angle shortcut of the 8-connected grid path (see metrics.shortcut_path),
+            # checked against the exact clearance of the true geometry.
             from drake_riskview.metrics import shortcut_path
 
-            grid = sgt.grid
-            # One cell of dilation: a segment between free cell centres may cut a corner of an
-            # occupied cell by up to half a diagonal.
-            blocked = ndimage.binary_dilation(np.asarray(sgt.occupied, bool),
-                                              structure=np.ones((3, 3), bool))
-
             def free_fn(p_xy):
-                idx = grid.world_to_index(np.asarray(p_xy, float))
-                idx = np.clip(idx, 0, np.asarray(grid.shape) - 1)
-                return ~blocked[idx[:, 0], idx[:, 1]]
+                return clearance_fn(np.asarray(p_xy, float)) > r.radius
 
             grid_path = shortest
-            shortest = shortcut_path(grid_path, free_fn, step=0.5 * grid.spacing)
+            shortest = shortcut_path(grid_path, free_fn, step=0.5 * sc.gt_grid_spacing)
             shortest_grid[0] = grid_path
         except Exception as e:
             errors.append(f"shortest-path shortcut: {type(e).__name__}: {e}")

@@ -1,9 +1,9 @@
-"""Closed-loop runs of Algorithm 1 on the tiny room (real mapping, risk field, observed space
-and planning; NBV off to keep CI fast — the NBV selector is tested as a dut in test_systems).
+"""Closed-loop runs of Algorithm 1 on the tiny room (real mapping, risk field, observed space,
+planning and, in the first test, NBV) at test-speed settings (80x60 camera, few iterations).
 
-The reference path of tiny_room cuts 0.25 m past a crate, so the ground-truth shortest path
-grazes it; the executed path must keep the robot radius from every true surface (exact
-triangle distances from groundtruth.py), reach the goal, and be safer than the shortest path.
+The reference's straight line runs through a crate, so the ground-truth shortest path grazes
+it; the executed path must keep the robot radius from every true surface (exact triangle
+distances from groundtruth.py), reach the goal, and be longer but safer than the shortest path.
 """
 
 import json
@@ -29,21 +29,33 @@ def _fast(scenario, nbv: bool = False):
     return scenario
 
 
+# Start and goal level with the crate's middle: the straight line runs through the crate, so the
+# ground-truth shortest path hugs its corners at exactly the robot radius.
+CUTS_CLOSE = [[0.6, 1.6], [2.0, 1.3], [3.4, 1.6]]
+
+
 @pytest.mark.slow
 def test_closed_loop_reaches_goal_safely(tmp_path):
-    sc = _fast(load_scenario(SCENARIOS_DIR / "tiny_room.yaml"))
+    sc = _fast(load_scenario(SCENARIOS_DIR / "tiny_room.yaml"), nbv=True)
+    sc.reference_waypoints = CUTS_CLOSE
     m = run_scenario(sc, tmp_path, progress=False)
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["state"] == "goal_reached" and status["finished"], status
     assert m["goal_reached"] is True
     assert m["collisions"] == 0 and m["min_clearance_m"] > sc.robot.radius
     # Safer than the ground-truth shortest path on the same final map and the same truth.
+    assert m["safety_avar_mean_m"] > m["shortest_safety_avar_mean_m"]
     assert m["safety_avar_min_m"] > m["shortest_safety_avar_min_m"]
     assert m["min_clearance_m"] > m["shortest_min_clearance_m"]
-    # Not shorter than the straight line (the grid shortest path is 8-connected, so it can
-    # exceed an any-angle executed path; see the report).
-    ref = np.asarray(sc.reference_waypoints)
-    assert m["path_length_m"] >= np.linalg.norm(ref[-1] - ref[0]) - 1e-6
+    # Longer than the shortest path, which is the grid path shortcut to an any-angle path (so
+    # both are any-angle polylines; the 8-connected grid path itself is longer still).
+    assert m["shortest_path_length_m"] < m["shortest_grid_path_length_m"]
+    assert m["path_length_m"] > m["shortest_path_length_m"]
+    # NBV ran at every local waypoint of the path plans, never worse than the nominal view.
+    assert m["nbv_views"] >= 2 and len(m["eig_optimized"]) == m["nbv_views"]
+    assert np.all(np.asarray(m["eig_optimized"]) >= np.asarray(m["eig_nominal"]))
+    assert m["eig_gain_pct"] is not None and m["eig_gain_pct"] >= 0
+    assert (tmp_path / "eig.png").is_file() and (tmp_path / "nbv.csv").is_file()
     for name in ("metrics.json", "executed_path.csv", "executed_path.npy", "map.ply",
                  "topdown.png", "risk.png", "scenario.yaml"):
         assert (tmp_path / name).is_file(), name
@@ -68,3 +80,34 @@ def test_unreachable_goal_ends_with_status_and_report(tmp_path):
     assert status["finished"] and m["goal_reached"] is False and m["collisions"] == 0
     for name in ("metrics.json", "executed_path.csv", "map.ply", "topdown.png"):
         assert (tmp_path / name).is_file(), name
+
+
+def test_shortcut_path_matches_any_angle_closed_forms():
+    """String pulling of an 8-connected staircase: with no obstacle it is the straight segment;
+    around a square obstacle it is the two tangent segments through the obstacle's corner
+    (within the sampling step), never longer than the grid path, and every sample stays free."""
+    from drake_riskview.metrics import path_length, resample_polyline, shortcut_path
+
+    h = 0.05
+    stair = [(0.0, 0.0)]
+    while stair[-1] != (2.0, 1.0):  # 8-connected: diagonal first, then straight (a zig-zag)
+        x, y = stair[-1]
+        stair.append((round(x + h, 2), round(min(y + h, 1.0), 2)))
+    stair = np.asarray(stair)
+    free_all = lambda p: np.ones(len(p), bool)  # noqa: E731
+    s = shortcut_path(stair, free_all, step=h / 2)
+    assert path_length(stair) > np.hypot(2.0, 1.0) + 0.1
+    assert abs(path_length(s) - np.hypot(2.0, 1.0)) < 1e-9
+
+    # Obstacle [0.8, 1.2] x [-1, 0.6]: the path from (0, 0) to (2, 0) must pass over its corners.
+    def free(p):
+        p = np.asarray(p)
+        return ~((p[:, 0] > 0.8) & (p[:, 0] < 1.2) & (p[:, 1] < 0.6))
+
+    grid_path = np.array([[0, 0], [0.2, 0.2], [0.4, 0.4], [0.6, 0.6], [0.8, 0.6], [1.0, 0.6],
+                          [1.2, 0.6], [1.4, 0.4], [1.6, 0.2], [1.8, 0.0], [2.0, 0.0]])
+    s = shortcut_path(grid_path, free, step=0.01)
+    exact = 2 * np.hypot(0.8, 0.6) + 0.4  # (0,0) -> (0.8,0.6) -> (1.2,0.6) -> (2,0)
+    assert path_length(s) <= path_length(grid_path) + 1e-12
+    assert abs(path_length(s) - exact) < 1e-9
+    assert np.all(free(resample_polyline(s, 0.01)))

@@ -229,6 +229,17 @@ def test_nbv_selector_answers_requests_on_a_fresh_map():
     assert isinstance(out, NbvYaws) and out.plan_id == 7
     assert np.isnan(out.yaws[0]) and out.yaws[1] == pytest.approx(0.2) and np.isnan(out.yaws[2])
     assert len(calls) == 1 and calls[0][1] == pytest.approx(math.pi / 2)  # heading r1 -> r2
+    # Every decision is kept for the report, and survives the next plan.
+    (rec,) = dut.history(ctx)
+    assert (rec.plan_id, rec.k, rec.p_WB, rec.eig, rec.nominal_eig) == (7, 1, (1.0, 0.0), 2.0, 1.0)
+    assert rec.yaw == pytest.approx(0.2) and rec.nominal_yaw == pytest.approx(math.pi / 2)
+    plan8 = PlanSnapshot(plan_id=8, kind="path", path=np.array([[2.0, 0.0], [3.0, 0.0]]))
+    dut.GetInputPort("plan").FixValue(ctx, plan8)
+    dut.GetInputPort("progress").FixValue(ctx, Progress(plan_id=8, nbv_request=(8, 0, 3)))
+    dut.ExecuteForcedEvents(ctx)
+    out = dut.GetOutputPort("nbv_yaws").Eval(ctx)
+    assert out.plan_id == 8 and out.yaws[0] == pytest.approx(0.1) and np.isnan(out.yaws[1])
+    assert [(r.plan_id, r.k) for r in dut.history(ctx)] == [(7, 1), (8, 0)]
 
 
 def test_base_controller_drives_turns_and_captures():
