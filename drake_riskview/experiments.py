@@ -11,7 +11,9 @@ file plus YAML overrides) and seeds. Each (scene, seed) job
    - paths: the executed path ("ours"), the ground-truth shortest path ("shortest"), and the
      distance-only A* baseline on the final learned map ("distance_only": cells whose x-y
      distance to every splat mean in the body slab is >= the robot radius; no AV@R, no
-     unknown-space rule; one global plan on the *final* map, not a closed loop); each with
+     unknown-space rule; one global plan on the *final* map, not a closed loop); the grid
+     paths of both baselines are shortcut to any-angle paths (metrics.shortcut_path) as the
+     loop's report does; each with
      length, AV@R safety on the final map, true clearance and collisions (ground truth), and
      the independent 1σ-ellipsoid audit (`metrics.audit_path_ellipsoids`);
    - reconstruction: PSNR / SSIM / depth MAE / LPIPS of the final map against Drake's renders
@@ -252,7 +254,17 @@ def distance_only_path(means, scenario: Scenario, grid2, start, goal) -> np.ndar
     cells, _, _, _ = astar(passable, s, g, grid2.spacing, 8)
     if cells is None:
         return None
-    return grid2.index_to_world(np.asarray(cells))[:, :2]
+    path = grid2.index_to_world(np.asarray(cells))[:, :2]
+    if len(slab) == 0:
+        return path
+    tree = cKDTree(slab[:, :2])
+
+    def free_fn(p):  # the same rule, off the grid: any-angle like the other paths
+        return tree.query(np.asarray(p, float))[0] >= r.radius
+
+    from drake_riskview.metrics import shortcut_path
+
+    return shortcut_path(path, free_fn, step=0.5 * grid2.spacing)
 
 
 def evaluate_run(scenario: Scenario, run_dir, cfg: EvalConfig, *, seed: int = 0, mapper=None,
@@ -306,8 +318,13 @@ def evaluate_run(scenario: Scenario, run_dir, cfg: EvalConfig, *, seed: int = 0,
         return gt.body_clearance(p, r.body_z_min, r.body_z_max, scenario.scene.gt_height_step)
 
     paths = {"ours": executed}
-    if sgt is not None:
-        paths["shortest"] = np.asarray(sgt.shortest.path, float)[:, :2]
+    if sgt is not None:  # as the loop's report: the any-angle shortcut of the grid path
+        grid_path = np.asarray(sgt.shortest.path, float)[:, :2]
+        paths["shortest"] = timed("shortest_shortcut", lambda: M.shortcut_path(
+            grid_path, lambda p: clearance_fn(np.asarray(p, float)) > r.radius,
+            step=0.5 * scenario.scene.gt_grid_spacing))
+        if paths["shortest"] is None:
+            paths["shortest"] = grid_path
     if cfg.distance_only_astar and obst is not None:
         p = timed("distance_only_astar",
                   lambda: distance_only_path(obst[0], scenario, grid3.project_2d(), ref[0], ref[-1]))

@@ -323,7 +323,9 @@ def audit_path_ellipsoids(
 
     path = _check_path(path)
     means = np.asarray(means, dtype=float).reshape(-1, 3)
-    R_all, lam_all = _covariance_eig(np.asarray(scales, float).reshape(len(means), -1), quats)
+    scales = np.asarray(scales, float)
+    scales = scales.reshape(len(means), -1) if scales.size else np.zeros((0, 1))
+    R_all, lam_all = _covariance_eig(scales, quats)
     ground = path.shape[1] == 2
     if ground and body_z is None:
         raise InputError("audit of a 2-D (ground) path needs body_z = (z_min, z_max) metres")

@@ -1,0 +1,294 @@
+"""Benchmark harness: metrics against closed forms and brute force, table layout, failing runs
+recorded without stopping the sweep, and a 2-worker local Ray sweep equal to the serial one."""
+
+import csv
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+from drake_riskview import experiments as X
+from drake_riskview import metrics as M
+from drake_riskview.config import BenchmarkScene, BenchmarkSpec, EvalConfig, SCENARIOS_DIR
+
+
+# ------------------------------------------------------------------------------------------------
+# 1σ-ellipsoid audit
+# ------------------------------------------------------------------------------------------------
+def _rect_distance(p, a, b, z0, z1):
+    """Distance of points p [M, 3] to the vertical rectangle seg(a, b) × [z0, z1] (ground) or to
+    the 3-D segment (a, b) when z0 is None."""
+    if z0 is None:
+        d = b - a
+        t = np.clip((p - a) @ d / max(d @ d, 1e-300), 0, 1)
+        return np.linalg.norm(p - (a + t[:, None] * d), axis=1)
+    d = b - a
+    t = np.clip((p[:, :2] - a) @ d / max(d @ d, 1e-300), 0, 1)
+    dxy = np.linalg.norm(p[:, :2] - (a + t[:, None] * d), axis=1)
+    dz = np.maximum(0.0, np.maximum(z0 - p[:, 2], p[:, 2] - z1))
+    return np.hypot(dxy, dz)
+
+
+def _ellipsoid_samples(mu, R, sig, h=0.06):
+    """Points filling the 1σ ellipsoid (a grid in the unit ball, plus its surface)."""
+    g = np.arange(-1, 1 + 1e-9, h)
+    u = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    u = u[np.linalg.norm(u, axis=1) <= 1]
+    k = np.arange(3000) + 0.5  # Fibonacci sphere
+    phi, th = np.arccos(1 - 2 * k / 3000), math.pi * (1 + 5**0.5) * k
+    s = np.column_stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)])
+    u = np.concatenate([u, s])
+    return mu + (u * sig) @ R.T
+
+
+def _random_rotation(rng):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    R, _ = M._covariance_eig(np.ones((1, 3)), q[None])
+    return q, R[0]
+
+
+def test_audit_isotropic_matches_sphere_distance():
+    rng = np.random.default_rng(0)
+    path = np.array([[0.0, 0.0], [2.0, 0.5], [2.5, 2.0]])
+    means = rng.uniform([-1, -1, -0.5], [3.5, 3, 2], size=(3000, 3))
+    sig = rng.uniform(0.02, 0.3, size=(3000, 1))
+    r, z = 0.25, (0.1, 1.2)
+    res = M.audit_path_ellipsoids(path, means, sig, robot_radius=r, body_z=z)
+    for k in range(2):
+        d = _rect_distance(means, path[k], path[k + 1], *z)
+        assert res["segment_collides"][k] == bool(np.any(d <= sig[:, 0] + r))
+    d_all = np.minimum(*(_rect_distance(means, path[k], path[k + 1], *z) for k in range(2)))
+    assert res["colliding_splats"] == int(np.sum(d_all <= sig[:, 0] + r))
+
+
+@pytest.mark.parametrize("ground", [True, False])
+def test_audit_anisotropic_matches_bruteforce_sampling(ground):
+    rng = np.random.default_rng(1 if ground else 2)
+    r = 0.2
+    z = (0.1, 1.0) if ground else (None, None)
+    checked = hits = 0
+    for _ in range(80):
+        a = rng.uniform(-1, 1, size=2 if ground else 3)
+        b = a + rng.uniform(-1.5, 1.5, size=a.shape)
+        q, R = _random_rotation(rng)
+        sig = rng.uniform(0.05, 0.5, size=3)
+        on = a + rng.uniform() * (b - a)  # near the segment, so both outcomes occur
+        on = np.append(on, rng.uniform(-0.4, 1.5)) if ground else on
+        mu = on + rng.normal(0.0, 0.45, size=3)
+        dmin = _rect_distance(_ellipsoid_samples(mu, R, sig), a, b, *z).min()
+        if abs(dmin - r) < 0.04:  # within the sampling resolution: undecidable by brute force
+            continue
+        res = M.audit_path_ellipsoids(np.array([a, b]), mu[None], sig[None], quats=q[None],
+                                      robot_radius=r, body_z=z if ground else None)
+        assert res["segment_collides"][0] == (dmin <= r), (a, b, mu, sig, dmin)
+        checked += 1
+        hits += int(dmin <= r)
+    assert checked > 50 and 5 < hits < checked - 5  # both outcomes exercised
+
+
+def test_audit_empty_and_bad_input():
+    res = M.audit_path_ellipsoids(np.zeros((1, 2)), np.zeros((0, 3)), np.zeros((0, 1)),
+                                  robot_radius=0.2, body_z=(0, 1))
+    assert res["segments"] == 0 and res["collisions"] == 0
+    with pytest.raises(ValueError, match="body_z"):
+        M.audit_path_ellipsoids(np.zeros((2, 2)), np.zeros((1, 3)), np.ones((1, 1)), robot_radius=0.2)
+
+
+# ------------------------------------------------------------------------------------------------
+# Corridor sampling, reconstruction, EIG gain
+# ------------------------------------------------------------------------------------------------
+def test_corridor_samples_are_uniform_over_the_corridor_area():
+    L, R = 3.0, 1.0
+    path = np.array([[0.0, 0.0], [L, 0.0]])
+    poses = M.sample_corridor_poses(path, R, 4000, np.random.default_rng(0))
+    assert poses.shape == (4000, 3)
+    d = M.point_polyline_distance(poses[:, :2], path)
+    assert d.max() <= R + 1e-12
+    # Closed form: area within ρ of a segment = 2ρL + πρ²  ->  CDF(ρ) = (2ρL + πρ²) / (2RL + πR²).
+    rho = np.sort(d)
+    cdf = (2 * rho * L + np.pi * rho**2) / (2 * R * L + np.pi * R**2)
+    ks = np.max(np.abs(cdf - np.arange(1, len(rho) + 1) / len(rho)))
+    assert ks < 1.63 / math.sqrt(len(rho))  # 99 % Kolmogorov–Smirnov bound
+    assert abs(np.mean(poses[:, 2])) < 0.15 and poses[:, 2].min() >= -math.pi and poses[:, 2].max() < math.pi
+    again = M.sample_corridor_poses(path, R, 4000, np.random.default_rng(0))
+    np.testing.assert_array_equal(poses, again)
+
+
+def test_corridor_band_and_free_space():
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    poses = M.sample_corridor_poses(path, 2.0, 500, np.random.default_rng(3), band=0.5,
+                                    free_fn=lambda p: p[:, 1] > 0.0)
+    d = M.point_polyline_distance(poses[:, :2], path)
+    assert len(poses) == 500 and d.min() >= 1.5 - 1e-12 and d.max() <= 2.0 + 1e-12
+    assert np.all(poses[:, 1] > 0)
+    none = M.sample_corridor_poses(path, 1.0, 10, np.random.default_rng(0), free_fn=lambda p: p[:, 0] > 99,
+                                   max_tries=3)
+    assert none.shape == (0, 3)
+
+
+def test_reconstruction_quality_closed_form():
+    H, W, delta = 24, 32, 0.1
+    gt_rgb = np.full((H, W, 3), 0.5)
+    gt_depth = np.full((H, W), 2.0)
+
+    def render_gt(x, y, yaw):
+        return gt_rgb, gt_depth, np.eye(4)
+
+    def render_map(X_WC):
+        return gt_rgb + delta, gt_depth + 0.25
+
+    q = M.reconstruction_quality(render_gt, render_map, np.zeros((3, 3)), near=0.1, far=8.0)
+    assert q["views"] == 3
+    assert q["psnr_db"] == pytest.approx(-10 * math.log10(delta**2), abs=1e-6)
+    assert q["depth_mae_m"] == pytest.approx(0.25)
+    assert q["ssim"] < 1.0
+    if q["lpips"] is None:
+        assert q["lpips_note"].startswith("skipped")
+
+
+def test_eig_gain_pct():
+    assert M.eig_gain_pct([2.0, 4.0], [1.0, 2.0]) == pytest.approx(100.0)
+    assert M.eig_gain_pct([1.0, np.nan], [2.0, 1.0]) == pytest.approx(-50.0)
+    assert M.eig_gain_pct([1.0], [0.0]) is None
+
+
+# ------------------------------------------------------------------------------------------------
+# Tables and sweeps
+# ------------------------------------------------------------------------------------------------
+def _fake_record(scene, seed, scale=1.0, status="goal_reached"):
+    def path(length, safe):
+        return {"path_length_m": length, "safety_avar_mean_m": safe, "safety_avar_min_m": safe / 2,
+                "min_clearance_m": 0.3, "collisions": 0, "audit_collisions": 1, "goal_reached": True}
+
+    return {"scene": scene, "seed": seed, "status": status, "reason": "", "error": "", "out_dir": "",
+            "wall_time_s": 10.0,
+            "metrics": {"eig_gain_pct": 30.0 * scale, "eig_gain_mean_pct": 25.0, "nbv_views": 4,
+                        "timings": {"mapping": {"total_s": 2.0, "calls": 3}}},
+            "eval": {"paths": {"shortest": path(10.0, 0.5), "ours": path(12.0 * scale, 0.6),
+                               "distance_only": path(11.0, 0.4)},
+                     "reconstruction": {"radii": {"2": {"views": 2, "psnr_db": 14.0, "ssim": 0.5,
+                                                         "depth_mae_m": 0.2, "lpips": None,
+                                                         "lpips_note": "skipped: no weights"},
+                                                  "1": {"views": 2, "psnr_db": 16.0, "ssim": 0.6,
+                                                        "depth_mae_m": 0.1, "lpips": None,
+                                                        "lpips_note": "skipped: no weights"}}},
+                     "nbv": {"views": 2, "gain_pct": {"ours": 40.0, "sweep36": 45.0}},
+                     "timings": {"eval_reconstruction": 3.0}, "errors": []}}
+
+
+def test_tables_layout(tmp_path):
+    recs = [_fake_record("a", 0), _fake_record("a", 1, scale=1.5), _fake_record("b", 0, status="unreachable")]
+    t = X.build_tables(recs)
+    a_rows = [r for r in t["paths"] if r["scene"] == "a"]
+    assert [r["method"] for r in a_rows] == [X.METHOD_LABELS[m] for m in X.PATH_METHODS]
+    ours = a_rows[2]
+    assert ours["path_length_m"] == pytest.approx(15.0)  # mean of 12 and 18
+    assert ours["length_vs_shortest_pct"] == pytest.approx(50.0)
+    assert ours["safety_vs_shortest_pct"] == pytest.approx(20.0)
+    assert a_rows[0]["length_vs_shortest_pct"] == pytest.approx(0.0)
+    assert [r["radius_m"] for r in t["reconstruction"] if r["scene"] == "a"] == [1.0, 2.0]
+    assert t["reconstruction"][0]["lpips"] == "skipped: no weights"  # never silently blank
+    eig_a = t["eig"][0]
+    assert eig_a["in_loop_gain_pct"] == pytest.approx(37.5) and eig_a["final_sweep36_pct"] == 45.0
+    assert [(f["scene"], f["status"]) for f in t["failures"]] == [("b", "unreachable")]
+    assert any(r["stage"] == "eval_reconstruction" for r in t["timings"])
+    files = X.write_tables(t, recs, tmp_path, title="t")
+    md = (tmp_path / "tables.md").read_text()
+    assert "Table 1" in md and "Table 2" in md and "Table 3" in md and "| scene | method |" in md
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "table_paths.csv").read_text())))
+    assert len(rows) == 6 and rows[2]["method"] == X.METHOD_LABELS["ours"]
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert len(data["records"]) == 3 and set(files) >= {"tables.md", "results.json"}
+
+
+def test_failing_runs_are_recorded_and_the_sweep_goes_on(tmp_path):
+    spec = BenchmarkSpec(name="f", seeds=[0], scenes=[
+        BenchmarkScene(name="missing", scenario=str(tmp_path / "nope.yaml")),
+        BenchmarkScene(name="badmesh", scenario=str(SCENARIOS_DIR / "mesh_room.yaml"),
+                       overrides="{scene: {file: no_such_mesh.ply}}"),
+        BenchmarkScene(name="raises", scenario=str(SCENARIOS_DIR / "tiny_room.yaml")),
+        BenchmarkScene(name="good", scenario=str(SCENARIOS_DIR / "tiny_room.yaml")),
+    ])
+
+    def job_fn(job):
+        if job.scene == "raises":
+            raise RuntimeError("boom")
+        if job.scene == "good":
+            return _fake_record("good", job.seed)
+        return X.run_job(job)  # the real job: fails fast for these scenes
+
+    res = X.run_benchmark(spec, tmp_path / "out", progress=False, job_fn=job_fn)
+    by = {r["scene"]: r for r in res["records"]}
+    assert [r["scene"] for r in res["records"]] == ["missing", "badmesh", "raises", "good"]
+    assert by["missing"]["status"] == "failed" and "does not exist" in by["missing"]["error"]
+    assert by["badmesh"]["status"] == "failed" and by["badmesh"]["error"]
+    assert (tmp_path / "out" / "runs" / "badmesh_s0" / "status.json").is_file()
+    assert by["raises"]["status"] == "failed" and "boom" in by["raises"]["error"]
+    assert by["good"]["status"] == "goal_reached"
+    assert {f["scene"] for f in res["tables"]["failures"]} == {"missing", "badmesh", "raises"}
+    status = json.loads((tmp_path / "out" / "status.json").read_text())
+    assert status["state"] == "done" and status["failed"] == 3
+    assert (tmp_path / "out" / "tables.md").is_file()
+
+
+def test_shipped_specs_load_and_cover_six_scenes():
+    spec = X.load_spec()
+    kinds = set()
+    jobs = X.make_jobs(spec, "/tmp/unused", quick=True)
+    assert len(spec.scenes) >= 6 and all(not j.error for j in jobs)
+    for j in jobs:
+        kinds.add(X.job_scenario(j).scene.kind)
+    assert {"apartment", "office", "procedural", "mesh"} <= kinds
+    assert len(X.make_jobs(spec, "/tmp/unused", seeds=3)) == 3 * len(spec.scenes)
+    X.load_spec(X.BENCHMARKS_DIR / "quick.yaml")
+
+
+# ------------------------------------------------------------------------------------------------
+# Ray vs serial
+# ------------------------------------------------------------------------------------------------
+_TINY = ("{camera: {width: 64, height: 48}, mapping: {iterations_per_keyframe: 3}, "
+         "loop: {seed_views: 2, max_sim_time: 120.0}, planning: {gamma: 0.35}, "
+         "nbv: {seeds: 1, refine_top: 1, max_iterations: 1}}")
+
+
+def _numbers(x, key=""):
+    """Every number in a record except timings / wall times / paths to folders."""
+    if isinstance(x, dict):
+        out = {}
+        for k, v in x.items():
+            if "time" in k or k in ("seconds", "timings", "out_dir", "traceback") or k.endswith("_s"):
+                continue
+            for kk, vv in _numbers(v, f"{key}.{k}").items():
+                out[kk] = vv
+        return out
+    if isinstance(x, list):
+        out = {}
+        for i, v in enumerate(x):
+            out.update(_numbers(v, f"{key}[{i}]"))
+        return out
+    return {key: x}
+
+
+@pytest.mark.slow
+def test_ray_local_sweep_equals_serial(tmp_path):
+    pytest.importorskip("ray")
+    spec = BenchmarkSpec(name="ray", seeds=[0, 1], scenes=[
+        BenchmarkScene(name="tiny", scenario=str(SCENARIOS_DIR / "tiny_room.yaml"), overrides=_TINY)],
+        eval=EvalConfig(corridor_radii=[1.0], views_per_radius=1, nbv_max_views=1,
+                        nbv_variants=["ours", "nominal", "random"]))
+    serial = X.run_benchmark(spec, tmp_path / "serial", progress=False)["records"]
+    ray = X.run_benchmark(spec, tmp_path / "ray", progress=False, ray_address="local",
+                          ray_workers=2)["records"]
+    assert [r["seed"] for r in ray] == [0, 1]
+    for a, b in zip(serial, ray):
+        assert a["status"] == "goal_reached" and not a["error"], a
+        assert a["eval"]["paths"]["ours"]["path_length_m"] > 0
+        na, nb = _numbers(a), _numbers(b)
+        assert na.keys() == nb.keys()
+        diff = {k: (na[k], nb[k]) for k in na if na[k] != nb[k]}
+        assert not diff, diff
+    # Different seeds give different maps (the seed reaches the run).
+    assert _numbers(serial[0]["metrics"]) != _numbers(serial[1]["metrics"])
