@@ -114,7 +114,7 @@ def fisher_diagonal(
         # entries gathered per pair once (1-D gathers, reused for all channels).
         sid = cap.sid
         n_theta = jac.shape[2]
-        jac_pairs = _gather_rows(jac.reshape(n, -1).T.contiguous(), sid)  # [6·(3+S), M]
+        jac_rows_p = _gather_rows(jac.reshape(n, -1).T.contiguous(), sid).unbind(0)  # 6·(3+S) × [M]
         rows = None  # per pair: squared gradients of (θ..., opacity, colour) summed over channels
         for ch, weight in enumerate(cw):
             if weight == 0.0:
@@ -123,14 +123,15 @@ def fisher_diagonal(
                 (rgb, depth), cap.feats, grad_outputs=_grad_outputs(rgb, depth, ch),
                 retain_graph=True, create_graph=create_graph,
             )  # [FEAT_DIM, M]: pixel gradient of channel ch w.r.t. each pair's features
+            gp_rows = gp.unbind(0)  # one UnbindBackward, not a SelectBackward per row
             g_theta = []
             for k in range(n_theta):
                 t = None
                 for a, c in enumerate(_GEO_COLS):
-                    term = gp[c] * jac_pairs[a * n_theta + k]
+                    term = gp_rows[c] * jac_rows_p[a * n_theta + k]
                     t = term if t is None else t + term
                 g_theta.append(t)
-            sq = torch.stack(g_theta + [gp[FEAT_OPACITY.start]] + [gp[FEAT_COLOR.start + i] for i in range(3)], 0)
+            sq = torch.stack(g_theta + [gp_rows[FEAT_OPACITY.start]] + [gp_rows[FEAT_COLOR.start + i] for i in range(3)], 0)
             sq = sq * sq if weight == 1.0 else weight * sq * sq
             rows = sq if rows is None else rows + sq
         per_splat = _scatter_rows(rows, sid, n).T  # [n, 3 + S + 4]

@@ -261,11 +261,13 @@ def _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha):
     """Per pair (alpha [M], g [M], dx [M], dy [M], live [M] bool): α = min(max_alpha, o g),
     g = exp(−½ dᵀΣ⁻¹d), zero where the contract's rules reject the pair; `live` marks pairs whose
     α has a gradient (valid and not clamped)."""
-    dx = uv[0] - feats[0]
-    dy = uv[1] - feats[1]
-    maha = feats[2] * dx * dx + 2.0 * feats[3] * dx * dy + feats[4] * dy * dy
+    f = feats.unbind(0)  # one UnbindBackward instead of a SelectBackward per row (double backward)
+    u, v = uv.unbind(0)
+    dx = u - f[0]
+    dy = v - f[1]
+    maha = f[2] * dx * dx + 2.0 * f[3] * dx * dy + f[4] * dy * dy
     g = torch.exp(-0.5 * maha)
-    raw = feats[5] * g
+    raw = f[5] * g
     alpha = torch.clamp(raw, max=max_alpha)
     valid = (maha <= sigma_extent**2) & (alpha >= min_alpha)
     alpha = torch.where(valid, alpha, torch.zeros_like(raw))
@@ -305,7 +307,8 @@ class _RasterizePairs(torch.autograd.Function):
         T = _transmittance(alpha, seg_first)
         w = alpha * T
         G = _gather_rows(g_out, pix)  # [5, M]
-        f = (feats[6:10] * G[:4]).sum(0) + G[4]  # ∂L/∂w per pair
+        fr, Gr = feats.unbind(0), G.unbind(0)
+        f = fr[6] * Gr[0] + fr[7] * Gr[1] + fr[8] * Gr[2] + fr[9] * Gr[3] + Gr[4]  # ∂L/∂w per pair
         # Σ over later pairs of the same pixel of w f (float64 cumsum, differenced per segment).
         cwf = torch.cumsum((w * f).to(torch.float64), 0)
         after = (cwf.index_select(0, seg_last) - cwf).to(feats.dtype)
@@ -314,11 +317,11 @@ class _RasterizePairs(torch.autograd.Function):
         g_maha = -0.5 * g_alpha * alpha
         t = g_maha * dx
         gA, gB, gC = t * dx, 2.0 * t * dy, g_maha * dy * dy
-        g_mx = -2.0 * g_maha * (feats[2] * dx + feats[3] * dy)
-        g_my = -2.0 * g_maha * (feats[3] * dx + feats[4] * dy)
+        g_mx = -2.0 * g_maha * (fr[2] * dx + fr[3] * dy)
+        g_my = -2.0 * g_maha * (fr[3] * dx + fr[4] * dy)
         g_o = g_alpha * g
         if torch.is_grad_enabled():
-            g_feats = torch.cat([torch.stack([g_mx, g_my, gA, gB, gC, g_o], 0), w * G[:4]], 0)
+            g_feats = torch.stack([g_mx, g_my, gA, gB, gC, g_o] + [w * Gr[k] for k in range(4)], 0)
         else:
             g_feats = torch.empty_like(feats)
             for k, row in enumerate((g_mx, g_my, gA, gB, gC, g_o)):
