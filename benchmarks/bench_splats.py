@@ -53,6 +53,12 @@ class PeakRss:
     /proc/self/clear_refs; elsewhere falls back to the process-wide ru_maxrss)."""
 
     def __enter__(self):
+        try:  # hand freed heap back to the OS first, so reused allocator cache is not hidden
+            import ctypes
+
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):
+            pass
         self.exact = False
         try:
             with open("/proc/self/clear_refs", "w") as f:
@@ -78,6 +84,17 @@ class PeakRss:
         peak = self._status("VmHWM") if self.exact else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         self.mb = max(0.0, peak - self.base)
         return False
+
+
+def best_cpu_time(fn, repeats: int = 3) -> float:
+    """Best process CPU time (all threads) of `repeats` calls, seconds: less sensitive than wall
+    time to other jobs on a shared machine (with T threads it is up to T × the wall time)."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t0)
+    return best
 
 
 def _fwd_bwd(gmap, cam, X_WC, cfg):
@@ -114,6 +131,7 @@ def section_render(results: dict, quick: bool) -> None:
             with PeakRss() as mem:
                 alpha = run()
             results[f"render_fwd_bwd_s_{key}"] = best_time(run, repeats=3)
+            results[f"render_fwd_bwd_cpu_s_{key}"] = best_cpu_time(run, repeats=3)
             results[f"render_peak_mb_{key}"] = round(mem.mb, 1)
             with torch.no_grad():
                 results[f"render_fwd_s_{key}"] = best_time(
@@ -134,6 +152,7 @@ def section_fisher(results: dict, quick: bool) -> None:
     cam, X_WC = camera_and_pose(160, 120)
     fisher_diagonal(gmap, cam, X_WC)  # warm-up
     results["fisher_s_10k_160x120"] = best_time(lambda: fisher_diagonal(gmap, cam, X_WC, param_set="fast"), 3)
+    results["fisher_cpu_s_10k_160x120"] = best_cpu_time(lambda: fisher_diagonal(gmap, cam, X_WC, param_set="fast"), 3)
     results["fisher_full_s_10k_160x120"] = best_time(lambda: fisher_diagonal(gmap, cam, X_WC, param_set="full"), 3)
     yaw = torch.tensor(CAMERA_POSE[2], requires_grad=True)
     from drake_riskview.camera import X_WC_torch
