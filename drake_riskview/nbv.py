@@ -7,9 +7,9 @@ multimodal on S¹, so `select_view`
 1. evaluates a few starts: the nominal yaw and ``cfg.seeds`` more, evenly spaced on S¹ with it;
 2. refines the ``cfg.refine_top`` best by Riemannian gradient ascent on S¹ (× [−θ_max, θ_max]
    for pitch): ψ ← wrap(ψ + t · g/|g|), the gradient g = ∂EIG/∂ψ by autodiff through the
-   renderer (``create_graph=True``), t from backtracking (halve until the step increases EIG,
-   so every accepted step is an ascent step; double after a success, capped at
-   ``cfg.step_size``), stopping when a step's relative gain falls below ``cfg.min_gain`` (the
+   renderer (``create_graph=True``), t from backtracking (shrink by quadratic interpolation until the step increases EIG,
+   so every accepted step is an ascent step; the next trial step is the secant-Newton
+   step from the last two gradients, capped at ``cfg.step_size``), stopping when a step's relative gain falls below ``cfg.min_gain`` (the
    paper's Theorem 1 rule) or t below ``cfg.min_step``;
 3. returns the best view evaluated.
 
@@ -98,6 +98,7 @@ class ViewObjective:
         render_cfg: RenderConfig | None = None,
         prior: dict | None = None,
         use_pitch: bool = False,
+        guard_band: float = 1.3,
     ):
         n = len(gmap)
         self.gmap, self.camera, self.X_BC = gmap, camera, np.asarray(X_BC, dtype=float)
@@ -121,10 +122,30 @@ class ViewObjective:
         self.render_cfg = render_cfg
         self.prior = prior if prior is not None else getattr(gmap, "fisher_prior", None)
         self.use_pitch = use_pitch
+        self.guard_band = float(guard_band)
         self.evaluations = 0
         self.history: list[dict] = []
         self.best: tuple[float, float, float] | None = None  # (eig, yaw, pitch) on all masked splats
         self.masked_index = np.flatnonzero(m)
+
+    def _in_guard_band(self, X_WC: torch.Tensor) -> np.ndarray | None:
+        """Splats whose centre lies in front of the near plane and inside ``guard_band`` × the
+        view frustum (as 3DGS / gsplat clip), [N] bool; None when the guard band is off (≤ 0).
+
+        Far off-axis splats just past the near plane have their projected covariance stretched
+        by (x/z)² and would otherwise dominate the Fisher diagonal with spurious values.
+        """
+        if self.guard_band <= 0:
+            return None
+        with torch.no_grad():
+            R, t = X_WC[:3, :3], X_WC[:3, 3]
+            p_C = (self.gmap.means.detach() - t) @ R
+            x, y, z = p_C.unbind(-1)
+            cam = self.camera
+            tx = self.guard_band * (cam.width / 2.0) / cam.fx
+            ty = self.guard_band * (cam.height / 2.0) / cam.fy
+            keep = (z > cam.near) & (x.abs() <= tx * z) & (y.abs() <= ty * z)
+        return keep.cpu().numpy()
 
     @property
     def trivial(self) -> bool:
@@ -141,7 +162,16 @@ class ViewObjective:
             kwargs = {"param_set": self.param_set, "create_graph": grad}
             if self.render_cfg is not None:
                 kwargs["cfg"] = self.render_cfg
-            H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
+            keep = self._in_guard_band(X_WC.detach())
+            if keep is None:
+                H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
+            else:
+                H_sub = self.fisher_fn(self.gmap.select(torch.as_tensor(keep)), self.camera, X_WC, **kwargs)
+                n = len(self.gmap)
+                H = {}
+                for k, v in H_sub.items():
+                    full = v.new_zeros((n,) + tuple(v.shape[1:]))
+                    H[k] = full.index_put((torch.as_tensor(np.flatnonzero(keep)),), v)
             H = {k: _finite(v) for k, v in H.items()}
             if subset is None:
                 mask, scale = self.mask, 1.0
@@ -206,6 +236,7 @@ def _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, ren
         lambda_p=cfg.lambda_p if lambda_p is None else lambda_p,
         param_set=cfg.param_set, fisher_fn=fisher_fn, render_cfg=render_cfg, prior=prior,
         use_pitch=cfg.optimize_pitch if use_pitch is None else use_pitch,
+        guard_band=cfg.guard_band,
     )
 
 
@@ -235,12 +266,20 @@ def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, rng: np.random.G
     x = x0.copy()
     f, g = obj.value_and_grad(x[0], x[1], subset=subset, kind="step")
     t = cfg.step_size
+    prev = None  # (direction, slope along it, step) of the last accepted step
     for _ in range(cfg.max_iterations):
         g = _project_grad(x, g, cfg, obj.use_pitch)
         gn = float(np.linalg.norm(g))
         if gn == 0.0 or not math.isfinite(f):
             break
         d = g / gn
+        if prev is not None:
+            # Secant curvature along the last step; where it is concave, the next trial is the
+            # secant-Newton step |g| / |f''| (superlinear near a maximum), else twice the last.
+            d0, slope0, t0 = prev
+            curv = (float(g @ d0) - slope0) / t0
+            t = min(cfg.step_size, gn / -curv) if curv < 0 else min(2.0 * t0, cfg.step_size)
+            t = max(t, cfg.min_step)
         accepted = False
         while t >= cfg.min_step:
             xt = _retract(x + t * d, cfg)
@@ -248,15 +287,18 @@ def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, rng: np.random.G
             if ft > f + cfg.armijo * t * gn:
                 accepted = True
                 break
-            t *= 0.5
+            # Rejected: the maximiser of the quadratic through f, the slope gn and ft (safeguarded
+            # to [0.1 t, 0.5 t]) is the next trial — far fewer evaluations than plain halving.
+            c = (ft - f - gn * t) / (t * t)
+            t = float(np.clip(-gn / (2.0 * c), 0.1 * t, 0.5 * t)) if c < 0 else 0.5 * t
         if not accepted:
             break
         obj.history[-1]["kind"] = "step"
         gain = (ft - f) / max(abs(f), 1e-300)
         x, f = xt, ft
+        prev = (d, gn, t)
         if gain < cfg.min_gain:  # Theorem 1 rule: the last step gained (relatively) too little
             break
-        t = min(2.0 * t, cfg.step_size)
         if subset is not None:  # a fresh batch for the next iteration
             subset = _draw_subset(obj, cfg, rng)
         f, g = obj.value_and_grad(x[0], x[1], subset=subset, kind="grad")

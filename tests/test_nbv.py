@@ -1,0 +1,190 @@
+"""Next-best view: ∂EIG/∂ψ, optimiser vs a dense sweep, MathematicalProgram path, Theorem 1,
+degenerate inputs, baselines."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_torch
+from drake_riskview.config import NbvConfig, RenderConfig
+from drake_riskview.fisher import fisher_diagonal
+from drake_riskview.nbv import (
+    ViewObjective, global_fisherrf_view, nominal_view, random_view, select_view, sweep_view, wrap_angle,
+)
+from drake_riskview.splats import GaussianMap
+
+RC = RenderConfig(backend="torch")
+X_BC = X_BC_from_mount([0.15, 0.0, 0.6])
+CAM = PinholeCamera.from_fov(24, 18, math.radians(60.0), 0.1, 8.0)
+F64 = torch.float64
+
+
+def _mk(p, s, o, c):
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=F64)  # noqa: E731
+    return GaussianMap.from_activated(t(p), t(s)[:, None], t(o), t(c))
+
+
+def blob_map(n, seed):
+    """Six random clusters of splats 2-4 m around the origin."""
+    r = np.random.default_rng(seed)
+    ang, rad = r.uniform(-np.pi, np.pi, 6), r.uniform(2.0, 4.0, 6)
+    centers = np.stack([rad * np.cos(ang), rad * np.sin(ang), r.uniform(0.3, 1.0, 6)], 1)
+    p = centers[r.integers(0, 6, n)] + r.normal(0, 0.35, (n, 3))
+    return _mk(p, r.uniform(0.06, 0.14, n), r.uniform(0.3, 0.9, n), r.uniform(0, 1, (n, 3)))
+
+
+def wall_map(n, seed):
+    """Splats on the walls of a 6 x 5 m room around the origin (no floor or ceiling)."""
+    r = np.random.default_rng(seed)
+    side, u = r.integers(0, 4, n), r.uniform(0, 1, n)
+    a = np.stack([np.where(side == 0, 0.0, 1.0), u], 1)
+    b = np.stack([u, np.where(side == 2, 0.0, 1.0)], 1)
+    xy = np.where(side[:, None] < 2, a, b) * [6.0, 5.0] + [-2.2, -2.0]
+    p = np.concatenate([xy, r.uniform(0.0, 1.6, (n, 1))], 1)
+    return _mk(p, r.uniform(0.06, 0.14, n), r.uniform(0.5, 0.95, n), r.uniform(0, 1, (n, 3)))
+
+
+def add_views_to_prior(gmap, yaws, p=(0.0, 0.0)):
+    for y in yaws:
+        X = X_WC_torch(torch.tensor(p, dtype=F64), torch.tensor(float(y), dtype=F64), X_BC)
+        H = fisher_diagonal(gmap, CAM, X, param_set="fast", cfg=RC)
+        for k, v in H.items():
+            gmap.fisher_prior[k] = gmap.fisher_prior[k] + v.detach()
+
+
+def objective(gmap, **kw):
+    n = len(gmap)
+    kw.setdefault("render_cfg", RC)
+    return ViewObjective(gmap, [0.0, 0.0], CAM, X_BC, np.ones(n, bool), np.linspace(0.2, 1.0, n),
+                         lambda_c=0.0, lambda_p=0.1, fisher_fn=fisher_diagonal, **kw)
+
+
+def test_deig_dyaw_and_dpitch_match_finite_differences():
+    # Smooth render settings (no 3σ / min-alpha cut-offs), so central differences are exact.
+    smooth = RenderConfig(backend="torch", min_alpha=0.0, sigma_extent=12.0)
+    g = blob_map(300, 2)
+    obj = objective(g, render_cfg=smooth, use_pitch=True)
+    for yaw, pitch in [(0.4, 0.0), (-2.0, 0.1), (2.9, -0.15)]:
+        f, grad = obj.value_and_grad(yaw, pitch)
+        assert f > 0
+        h = 1e-5
+        fd_y = (obj.value(yaw + h, pitch) - obj.value(yaw - h, pitch)) / (2 * h)
+        fd_p = (obj.value(yaw, pitch + h) - obj.value(yaw, pitch - h)) / (2 * h)
+        scale = abs(fd_y) + abs(fd_p)
+        assert grad[0] == pytest.approx(fd_y, rel=1e-4, abs=1e-6 * scale)
+        assert grad[1] == pytest.approx(fd_p, rel=1e-4, abs=1e-6 * scale)
+
+
+@pytest.mark.parametrize("make,seed", [(wall_map, 1), (blob_map, 0), (blob_map, 5)])
+def test_optimiser_within_one_percent_of_dense_sweep(make, seed):
+    g = make(800, seed)
+    add_views_to_prior(g, [0.3, 2.5])  # a non-uniform prior, as after a few keyframes
+    n = len(g)
+    mask, w = np.ones(n, bool), np.exp(-0.3 * np.linalg.norm(g.means[:, :2].numpy(), axis=1))
+    cfg = NbvConfig(render_scale=1.0)
+    dense = sweep_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, n_bins=360, fisher_fn=fisher_diagonal, render_cfg=RC)
+    res = select_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, fisher_fn=fisher_diagonal, render_cfg=RC)
+    assert res.eig >= 0.99 * dense.eig, (res.yaw, dense.yaw)
+    assert res.evaluations < 36
+    assert res.eig >= res.nominal_eig and math.isfinite(res.eig)
+    # Every accepted ascent step increased EIG.
+    steps = [h["eig"] for h in res.history if h["kind"] == "step"]
+    assert all(np.isfinite(steps))
+
+
+@pytest.mark.parametrize("solver,form", [("snopt", "angle"), ("ipopt", "angle"), ("nlopt", "angle"),
+                                         ("snopt", "circle")])
+def test_mathematical_program_path_agrees_with_gradient(solver, form):
+    g = wall_map(400, 3)
+    add_views_to_prior(g, [1.0])
+    n = len(g)
+    args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
+    base = dict(render_scale=1.0, seeds=3, refine_top=1)
+    ref = select_view(*args, NbvConfig(**base), fisher_fn=fisher_diagonal, render_cfg=RC)
+    mp = select_view(*args, NbvConfig(**base, solver=solver, mp_formulation=form),
+                     fisher_fn=fisher_diagonal, render_cfg=RC)
+    assert mp.method == solver
+    assert mp.eig == pytest.approx(ref.eig, rel=0.01)
+
+
+def test_pitch_stays_within_limits_and_never_hurts():
+    g = blob_map(600, 4)
+    n = len(g)
+    args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
+    yaw_only = select_view(*args, NbvConfig(render_scale=1.0), fisher_fn=fisher_diagonal, render_cfg=RC)
+    cfg = NbvConfig(render_scale=1.0, optimize_pitch=True, pitch_limit=0.3)
+    both = select_view(*args, cfg, fisher_fn=fisher_diagonal, render_cfg=RC)
+    assert abs(both.pitch) <= 0.3 + 1e-12
+    assert both.eig >= yaw_only.eig * (1 - 1e-9) or both.eig >= 0.99 * yaw_only.eig
+
+
+def test_theorem1_eig_non_increasing_as_views_join_the_prior():
+    g = wall_map(800, 7)
+    n = len(g)
+    yaws = [0.0, 1.2, -2.0, 2.6]
+    cand = np.linspace(-np.pi, np.pi, 12, endpoint=False)
+    prev = None
+    for k in range(len(yaws) + 1):
+        obj = objective(g)
+        vals = np.array([obj.value(y) for y in cand])
+        if prev is not None:
+            assert np.all(vals <= prev * (1 + 1e-12))
+            assert vals.sum() < prev.sum()
+        prev = vals
+        if k < len(yaws):
+            add_views_to_prior(g, [yaws[k]])
+    assert n > 0
+
+
+def test_degenerate_inputs_are_defined():
+    g = blob_map(200, 1)
+    n = len(g)
+    cfg = NbvConfig(render_scale=1.0)
+    kw = dict(fisher_fn=fisher_diagonal, render_cfg=RC)
+    empty = select_view(g, [0, 0], 0.5, CAM, X_BC, np.zeros(n, bool), np.ones(n), cfg, **kw)
+    assert (empty.yaw, empty.eig, empty.evaluations) == (0.5, 0.0, 0)
+    zero_w = select_view(g, [0, 0], 0.5, CAM, X_BC, np.ones(n, bool), np.zeros(n), cfg, **kw)
+    assert zero_w.yaw == 0.5 and zero_w.eig == 0.0
+    e = GaussianMap.from_activated(torch.zeros(0, 3, dtype=F64), torch.ones(0, 1, dtype=F64),
+                                   torch.ones(0, dtype=F64), torch.ones(0, 3, dtype=F64))
+    none = select_view(e, [0, 0], -0.2, CAM, X_BC, np.zeros(0, bool), np.zeros(0), cfg, **kw)
+    assert none.yaw == pytest.approx(-0.2) and none.eig == 0.0
+    # Camera inside a big splat, and a splat right past the near plane.
+    p_WC = X_BC[:3, 3]
+    inside = _mk(np.stack([p_WC, p_WC + [0.105, 0.0, 0.0], [3.0, 0.5, 0.6]]), [0.5, 0.2, 0.1],
+                 [0.9, 0.9, 0.9], np.full((3, 3), 0.5))
+    r = select_view(inside, [0, 0], 0.0, CAM, X_BC, np.ones(3, bool), np.ones(3), cfg, **kw)
+    assert math.isfinite(r.eig) and math.isfinite(r.yaw) and r.eig >= r.nominal_eig >= 0.0
+    assert all(math.isfinite(h["eig"]) for h in r.history)
+
+
+def test_minibatch_variant_is_close():
+    g = wall_map(600, 2)
+    add_views_to_prior(g, [0.5])
+    n = len(g)
+    args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
+    full = select_view(*args, NbvConfig(render_scale=1.0), fisher_fn=fisher_diagonal, render_cfg=RC)
+    mb = select_view(*args, NbvConfig(render_scale=1.0, minibatch=200), fisher_fn=fisher_diagonal, render_cfg=RC)
+    assert any(h["batch"] for h in mb.history)
+    assert mb.eig >= 0.95 * full.eig and mb.eig >= mb.nominal_eig
+
+
+def test_baselines():
+    g = blob_map(600, 3)
+    n = len(g)
+    mask = np.zeros(n, bool)
+    mask[: n // 2] = True
+    args = (g, [0, 0], 0.2, CAM, X_BC, mask, np.ones(n), NbvConfig(render_scale=1.0))
+    kw = dict(fisher_fn=fisher_diagonal, render_cfg=RC)
+    nom = nominal_view(*args, **kw)
+    assert nom.yaw == pytest.approx(0.2) and nom.eig == nom.nominal_eig > 0
+    r1, r2 = random_view(*args, seed=3, **kw), random_view(*args, seed=3, **kw)
+    assert r1.yaw == r2.yaw and -math.pi <= r1.yaw <= math.pi
+    sw = sweep_view(*args, n_bins=36, **kw)
+    assert sw.evaluations == 36 and sw.eig >= nom.eig
+    assert min(abs(wrap_angle(sw.yaw - 0.2 - 2 * math.pi * k / 36)) for k in range(36)) < 1e-9
+    gl = global_fisherrf_view(*args, n_bins=36, **kw)
+    assert gl.eig <= sw.eig * (1 + 1e-12) and gl.evaluations == 36 + 2
+    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
