@@ -20,14 +20,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import torch  # noqa: E402
+import torch
 
-from benchmarks._common import best_time, parse_args, write_results  # noqa: E402
-from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose  # noqa: E402
-from drake_riskview.config import RenderConfig  # noqa: E402
-from drake_riskview.fisher import fisher_diagonal  # noqa: E402
-from drake_riskview.render import PairCapture, render_gaussians  # noqa: E402
-from drake_riskview.splats import random_room_map  # noqa: E402
+from benchmarks._common import best_time, parse_args, write_results
+from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose
+from drake_riskview.config import RenderConfig
+from drake_riskview.fisher import fisher_diagonal
+from drake_riskview.render import PairCapture, render_gaussians
+from drake_riskview.splats import random_room_map
 
 ROOM = (6.0, 5.0, 2.5)  # metres
 CAMERA_POSE = (3.0, 2.5, 0.4)  # x, y (metres), yaw (radians) of the base
@@ -135,7 +135,7 @@ def section_render(results: dict, quick: bool) -> None:
             results[f"render_peak_mb_{key}"] = round(mem.mb, 1)
             with torch.no_grad():
                 results[f"render_fwd_s_{key}"] = best_time(
-                    lambda: render_gaussians(gmap.means, gmap.scales(), None, gmap.opacities(),
+                    lambda gmap=gmap, cam=cam, X_WC=X_WC: render_gaussians(gmap.means, gmap.scales(), None, gmap.opacities(),
                                              gmap.colors(), cam, X_WC), repeats=3)
                 cap = PairCapture()
                 render_gaussians(gmap.means, gmap.scales(), None, gmap.opacities(), gmap.colors(),

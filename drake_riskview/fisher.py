@@ -26,8 +26,17 @@ from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
 from drake_riskview.render import (
-    FEAT_COLOR, FEAT_CONIC, FEAT_DEPTH, FEAT_MEAN2D, FEAT_OPACITY, PairCapture, _gather_rows, _scatter_rows,
-    project_gaussians, rasterize_projected, render_gaussians,
+    FEAT_COLOR,
+    FEAT_CONIC,
+    FEAT_DEPTH,
+    FEAT_MEAN2D,
+    FEAT_OPACITY,
+    PairCapture,
+    _gather_rows,
+    _scatter_rows,
+    project_gaussians,
+    rasterize_projected,
+    render_gaussians,
 )
 from drake_riskview.splats import GaussianMap
 
@@ -187,4 +196,4 @@ def naive_squared_sum(
     return out
 
 
-__all__ = ["fisher_diagonal", "naive_squared_sum", "PARAM_SETS"]
+__all__ = ["PARAM_SETS", "fisher_diagonal", "naive_squared_sum"]

@@ -427,7 +427,7 @@ def gsplat_available() -> bool:
         return False
     try:
         import gsplat  # noqa: F401
-    except Exception:
+    except Exception:  # noqa: BLE001 - any import failure means: no gsplat backend
         return False
     return True
 
@@ -496,6 +496,14 @@ def render_map(gmap, camera: PinholeCamera, X_WC, cfg: RenderConfig | None = Non
 
 
 __all__ = [
-    "RenderOutput", "Projected", "PairCapture", "project_gaussians", "rasterize_projected",
-    "render_gaussians", "render_gaussians_gsplat", "gsplat_camera", "gsplat_available", "render_map",
+    "PairCapture",
+    "Projected",
+    "RenderOutput",
+    "gsplat_available",
+    "gsplat_camera",
+    "project_gaussians",
+    "rasterize_projected",
+    "render_gaussians",
+    "render_gaussians_gsplat",
+    "render_map",
 ]

@@ -100,13 +100,13 @@ class GaussianMap:
         opacities: torch.Tensor,  # [N] in (0, 1)
         colors: torch.Tensor,  # [N, 3] in [0, 1]
         quats: torch.Tensor | None = None,  # [N, 4]
-    ) -> "GaussianMap":
+    ) -> GaussianMap:
         """A map from activated values (inverting the activations)."""
         return cls(means, torch.log(scales), _logit(opacities), rgb_to_sh0(colors), None, quats)
 
     @classmethod
-    def empty(cls, *, anisotropic: bool = False, dtype=torch.float32, device="cpu") -> "GaussianMap":
-        z = lambda *s: torch.zeros(*s, dtype=dtype, device=device)  # noqa: E731
+    def empty(cls, *, anisotropic: bool = False, dtype=torch.float32, device="cpu") -> GaussianMap:
+        z = lambda *s: torch.zeros(*s, dtype=dtype, device=device)
         return cls(z(0, 3), z(0, 3 if anisotropic else 1), z(0), z(0, 3), z(0, 0, 3), None)
 
     def _prior_width(self, key: str) -> int:
@@ -152,17 +152,17 @@ class GaussianMap:
             p["quats"] = self.quats
         return p
 
-    def requires_grad_(self, flag: bool = True) -> "GaussianMap":
+    def requires_grad_(self, flag: bool = True) -> GaussianMap:
         for t in self.parameters().values():
             t.requires_grad_(flag)
         return self
 
-    def detach(self) -> "GaussianMap":
+    def detach(self) -> GaussianMap:
         """A map sharing storage but cut from any autograd graph."""
         return self._map(lambda t: t.detach())
 
     # -- set operations (return new maps) -------------------------------------------------------
-    def _map(self, fn, prior_fn=None) -> "GaussianMap":
+    def _map(self, fn, prior_fn=None) -> GaussianMap:
         prior_fn = fn if prior_fn is None else prior_fn
         return GaussianMap(
             fn(self.means), fn(self.log_scales), fn(self.opacity_logits), fn(self.sh0),
@@ -170,29 +170,29 @@ class GaussianMap:
             {k: prior_fn(v) for k, v in self.fisher_prior.items()},
         )
 
-    def clone(self) -> "GaussianMap":
+    def clone(self) -> GaussianMap:
         """A deep copy, detached from any graph."""
         return self._map(lambda t: t.detach().clone())
 
-    def to(self, device=None, dtype=None) -> "GaussianMap":
+    def to(self, device=None, dtype=None) -> GaussianMap:
         """A copy on `device` and/or in float `dtype`."""
         return self._map(lambda t: t.detach().to(device=device, dtype=dtype))
 
-    def select(self, mask: torch.Tensor) -> "GaussianMap":
+    def select(self, mask: torch.Tensor) -> GaussianMap:
         """The splats where `mask` [N] bool is True (or at long indices [M]); prior follows."""
         mask = torch.as_tensor(mask, device=self.device)
         if mask.dtype == torch.bool and tuple(mask.shape) != (len(self),):
             raise InputError(f"select mask must be bool [N={len(self)}], got {tuple(mask.shape)}")
         return self._map(lambda t: t.detach()[mask].clone())
 
-    def remove(self, mask: torch.Tensor) -> "GaussianMap":
+    def remove(self, mask: torch.Tensor) -> GaussianMap:
         """The map without the splats where `mask` [N] bool is True."""
         mask = torch.as_tensor(mask, device=self.device, dtype=torch.bool)
         if tuple(mask.shape) != (len(self),):
             raise InputError(f"remove mask must be bool [N={len(self)}], got {tuple(mask.shape)}")
         return self.select(~mask)
 
-    def add(self, other: "GaussianMap") -> "GaussianMap":
+    def add(self, other: GaussianMap) -> GaussianMap:
         """This map followed by `other` (same isotropy; SH bands padded with zeros; rotations
         filled with identity when only one side has them). `other`'s prior is kept (a freshly
         built map has zeros)."""
@@ -204,7 +204,7 @@ class GaussianMap:
         def pad(sh: torch.Tensor) -> torch.Tensor:
             return torch.cat([sh, sh.new_zeros(sh.shape[0], k - sh.shape[1], 3)], 1)
 
-        def quats_of(m: "GaussianMap") -> torch.Tensor:
+        def quats_of(m: GaussianMap) -> torch.Tensor:
             if m.quats is not None:
                 return m.quats.detach()
             q = m.means.new_zeros(len(m), 4)
@@ -214,7 +214,7 @@ class GaussianMap:
         quats = None
         if self.quats is not None or other.quats is not None:
             quats = torch.cat([quats_of(self), quats_of(other)])
-        cat = lambda a, b: torch.cat([a.detach(), b.detach()])  # noqa: E731
+        cat = lambda a, b: torch.cat([a.detach(), b.detach()])
         return GaussianMap(
             cat(self.means, other.means), cat(self.log_scales, other.log_scales),
             cat(self.opacity_logits, other.opacity_logits), cat(self.sh0, other.sh0),
@@ -271,7 +271,7 @@ def save_ply(gmap: GaussianMap, path: str | os.PathLike) -> None:
     names += [f"f_rest_{i}" for i in range(3 * k)]
     names += ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
     g = gmap.to("cpu")
-    f32 = lambda t: t.detach().numpy().astype("<f4")  # noqa: E731
+    f32 = lambda t: t.detach().numpy().astype("<f4")
     cols = [f32(g.means), np.zeros((n, 3), "<f4"), f32(g.sh0),
             f32(g.sh_rest.transpose(1, 2).reshape(n, 3 * k)), f32(g.opacity_logits)[:, None],
             f32(g.log_scales.expand(n, 3))]
@@ -364,7 +364,7 @@ def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> G
             )
         arr = np.frombuffer(raw, dtype=dt, count=n, offset=offset)
         rec = {m: arr[m].astype(arr[m].dtype.newbyteorder("=")) for m in names}
-    col = lambda *ms: np.stack([rec[m] for m in ms], 1).astype(np.float32)  # noqa: E731
+    col = lambda *ms: np.stack([rec[m] for m in ms], 1).astype(np.float32)
     means = col("x", "y", "z")
     sh0 = col("f_dc_0", "f_dc_1", "f_dc_2")
     opac = rec["opacity"].astype(np.float32)
@@ -389,8 +389,8 @@ def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> G
         scales = scales[:, :1]
     if quats is not None and scales.shape[1] == 1:
         scales = np.repeat(scales, 3, 1)
-    t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=dtype)  # noqa: E731
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=dtype)
     return GaussianMap(t(means), t(scales), t(opac), t(sh0), t(sh_rest), None if quats is None else t(quats))
 
 
-__all__ = ["GaussianMap", "SH_C0", "PRIOR_KEYS", "rgb_to_sh0", "random_room_map", "save_ply", "load_ply"]
+__all__ = ["PRIOR_KEYS", "SH_C0", "GaussianMap", "load_ply", "random_room_map", "rgb_to_sh0", "save_ply"]

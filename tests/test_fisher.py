@@ -30,8 +30,9 @@ def tiny_map(kind="iso", n=25, seed=0):
                        0.5 * torch.randn(n, 3, generator=g, dtype=F64), quats=quats)
 
 
-def brute_jacobians(gmap, depth_weight, cfg=RenderConfig()):
+def brute_jacobians(gmap, depth_weight, cfg=None):
     """Jacobians [P·3 + P, N, d] of (rgb, √w·depth) w.r.t. each block, by autograd on render_dense."""
+    cfg = RenderConfig() if cfg is None else cfg
 
     def f(m, o, c, ls):
         rgb, d, _ = render_dense(m, torch.exp(ls), gmap.quats, o[:, 0], c, CAM, X0,

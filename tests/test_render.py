@@ -11,7 +11,11 @@ from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
 from drake_riskview.render import (
-    gsplat_available, gsplat_camera, project_gaussians, render_gaussians, render_map,
+    gsplat_available,
+    gsplat_camera,
+    project_gaussians,
+    render_gaussians,
+    render_map,
 )
 from drake_riskview.render_dense import covariance_3d, render_dense
 from drake_riskview.splats import GaussianMap, random_room_map
@@ -46,7 +50,7 @@ def assert_same(a, b, tol=TOL):
 @pytest.mark.parametrize("kind", ["iso", "axis", "rot"])
 def test_matches_dense(kind):
     args = scene(kind=kind)
-    kw = dict(background=(0.1, 0.2, 0.3))
+    kw = {"background": (0.1, 0.2, 0.3)}
     out = render_gaussians(*args, CAM, X0, **kw)
     ref = render_dense(*args, CAM, X0, **kw)
     assert ref[2].max() > 0.5  # the scene really covers pixels
@@ -55,12 +59,12 @@ def test_matches_dense(kind):
 
 def test_matches_dense_other_rules():
     args = scene(n=60, kind="rot", seed=3)
-    kw = dict(background=(0.5, 0.5, 0.5), sigma_extent=2.0, eps2d=0.1, min_alpha=0.05, max_alpha=0.9)
+    kw = {"background": (0.5, 0.5, 0.5), "sigma_extent": 2.0, "eps2d": 0.1, "min_alpha": 0.05, "max_alpha": 0.9}
     assert_same(render_gaussians(*args, CAM, X0, **kw), render_dense(*args, CAM, X0, **kw))
 
 
 def test_edge_cases_behind_overlapping_faint():
-    means, scales, quats, opac, colors = scene(n=30, kind="iso", seed=1)
+    means, scales, _quats, opac, colors = scene(n=30, kind="iso", seed=1)
     behind = X0[:3, 3] - 1.5 * X0[:3, 2] + 0.2 * torch.randn(10, 3, dtype=F64)  # behind the camera
     at_near = (X0[:3, 3] + 0.5 * CAM.near * X0[:3, 2])[None]  # between camera and near plane
     same = means[:1].repeat(5, 1)  # five splats at exactly one spot, different sizes
@@ -76,7 +80,7 @@ def test_edge_cases_behind_overlapping_faint():
 
 
 def test_faint_splats_change_nothing():
-    means, scales, quats, opac, colors = scene(n=30, seed=2)
+    means, scales, _quats, opac, colors = scene(n=30, seed=2)
     base = render_gaussians(means, scales, None, opac, colors, CAM, X0)
     faint = torch.full((5,), 0.5 / 255.0, dtype=F64)
     out = render_gaussians(
@@ -100,7 +104,7 @@ def test_empty_and_all_behind():
 
 
 def test_bad_shapes_raise():
-    means, scales, quats, opac, colors = scene(n=5)
+    means, scales, _quats, opac, colors = scene(n=5)
     with pytest.raises(InputError, match="opacities"):
         render_gaussians(means, scales, None, opac[:4], colors, CAM, X0)
     with pytest.raises(InputError, match="X_WC"):
@@ -120,7 +124,7 @@ def test_projection_matches_gsplat_torch_reference():
     assert proj.index.numel() == 50
     viewmat, K = gsplat_camera(CAM, X0)
     covars = covariance_3d(scales, quats)
-    radii, means2d, depths, conics, _ = _fully_fused_projection(
+    _radii, means2d, depths, conics, _ = _fully_fused_projection(
         means, covars, viewmat[None], K[None], CAM.width, CAM.height, eps2d=0.3,
     )
     i = proj.index
@@ -193,7 +197,7 @@ def test_gradients_match_dense_and_finite_differences(kind):
     with torch.no_grad():
         for j, t in enumerate(leaves + [X]):
             v = torch.randn(t.shape, generator=gen, dtype=F64)
-            def at(s):
+            def at(s, j=j, v=v):
                 vals = [u + s * v if k == j else u for k, u in enumerate(leaves + [X])]
                 it = iter(vals[:-1])
                 a = [None if u is None else next(it) for u in args]
@@ -208,7 +212,7 @@ def test_gradient_wrt_yaw_matches_finite_difference():
 
     def loss(yaw):
         X = X_WC_torch(torch.zeros(2, dtype=F64), yaw, X_BC)
-        rgb, depth, alpha = render_gaussians(means, scales, None, opac, colors, CAM, X, min_alpha=0.0, sigma_extent=8.0)
+        rgb, depth, _alpha = render_gaussians(means, scales, None, opac, colors, CAM, X, min_alpha=0.0, sigma_extent=8.0)
         return (rgb[..., 0] * torch.linspace(0, 1, CAM.width, dtype=F64)).sum() + depth.sum()
 
     y = torch.tensor(0.3, dtype=F64, requires_grad=True)

@@ -11,7 +11,7 @@ from drake_riskview.splats import SH_C0, GaussianMap, load_ply, random_room_map,
 
 def make_map(kind="iso", n=50, k=3, seed=0) -> GaussianMap:
     g = torch.Generator().manual_seed(seed)
-    r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    r = lambda *s: torch.randn(*s, generator=g)
     width = 1 if kind == "iso" else 3
     quats = r(n, 4) if kind == "rot" else None
     return GaussianMap(r(n, 3), r(n, width) - 3.0, r(n), r(n, 3), r(n, k, 3), quats)
