@@ -22,8 +22,8 @@ def _fast(scenario, nbv: bool = False):
     scenario.mapping.iterations_per_keyframe = 4
     scenario.mapping.window = 2
     scenario.mapping.seed_stride = 2
-    scenario.loop.seed_views = 4
-    scenario.planning.waypoint_spacing = 0.7
+    scenario.loop.seed_views = 3
+    scenario.planning.waypoint_spacing = 1.0
     scenario.nbv.enabled = nbv
     scenario.nbv.seeds, scenario.nbv.refine_top, scenario.nbv.max_iterations = 2, 1, 1
     return scenario
@@ -65,7 +65,7 @@ def test_closed_loop_reaches_goal_safely(tmp_path):
                 "wall_time_s", "timings"):
         assert key in saved, key
     path = np.load(tmp_path / "executed_path.npy")
-    assert np.linalg.norm(path[-1, 1:3] - ref[-1]) <= sc.loop.goal_tolerance
+    assert np.linalg.norm(path[-1, 1:3] - np.asarray(CUTS_CLOSE[-1])) <= sc.loop.goal_tolerance
 
 
 @pytest.mark.slow

@@ -284,3 +284,25 @@ def test_base_controller_drives_turns_and_captures():
     handle.capture_count = 2
     dut.ExecuteForcedEvents(ctx)
     assert progress().done_plan_id == 3 and progress().mode == "idle"
+
+
+@pytest.mark.parametrize("explore", [False, True])
+def test_planner_step_proxy_counts_as_reached_but_a_frontier_move_does_not(explore):
+    from drake_riskview.systems.planner import PlannerState, planner_step
+
+    goals = []
+
+    def plan_fn(start, goal, risk, delta, margin):
+        goals.append(np.asarray(goal).copy())
+        return LocalPlanResult(ok=True, path=np.linspace(start, goal, 3)[1:], subgoal=goal)
+
+    reference = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0]])
+    last = PlanSnapshot(plan_id=5, kind="path", path=np.array([[1.0, 0.0]]),
+                        subgoal=np.array([1.0, 0.0]), is_proxy=True, segment=1, explore=explore)
+    s = PlannerState(segment=1, plan=last, next_id=6)
+    new = planner_step(s, time_s=1.0, reference=reference, pose=np.array([1.0, 0.0, 0.0]),
+                       risk=_snapshot(2), progress=Progress(done_plan_id=5, captures_requested=2),
+                       plan_fn=plan_fn, loop=LoopConfig(), planning=PlanningConfig())
+    # A proxy of waypoint 1 reached -> on to waypoint 2; a frontier move's end -> still waypoint 1.
+    assert new.segment == (1 if explore else 2)
+    np.testing.assert_allclose(goals[-1], reference[new.segment])

@@ -132,6 +132,9 @@ class PlanSnapshot:
     mask: Any = None
     mask_centers: np.ndarray | None = None
     mask_radii: np.ndarray | None = None
+    # An exploration move to the edge of the known safe space: reaching its end is NOT reaching
+    # (a proxy of) the reference waypoint.
+    explore: bool = False
 
     def __deepcopy__(self, memo):
         return self

@@ -127,7 +127,8 @@ def planner_step(
         final = s.segment == M - 1
         at_goal = np.linalg.norm(p - goal) <= loop.goal_tolerance
         finished_proxy = (
-            last.kind == "path" and last.is_proxy and last.segment == s.segment and not final
+            last.kind == "path" and last.is_proxy and not last.explore
+            and last.segment == s.segment and not final
             and last.subgoal is not None and np.linalg.norm(p - last.subgoal) <= loop.goal_tolerance
         )
         if not (at_goal or finished_proxy):
@@ -199,7 +200,7 @@ def planner_step(
                 plan_id=s.next_id, kind="path", path=np.asarray(fr.path, dtype=float)[:, :2],
                 subgoal=np.asarray(fr.path, dtype=float)[-1, :2], is_proxy=True,
                 segment=s.segment, reason=f"explore (frontier): {why}", mask=fr.mask,
-                mask_centers=fr.mask_centers, mask_radii=fr.mask_radii)
+                mask_centers=fr.mask_centers, mask_radii=fr.mask_radii, explore=True)
             s.next_id += 1
             s.events.append((time_s, f"explore #{s.retries} at waypoint {s.segment}: frontier "
                                      f"move to {np.round(f, 2).tolist()} ({why})"))

@@ -13,17 +13,20 @@ reference_waypoints:
   - [8.0, 5.0]     # bedroom doorway
   - [8.8, 6.3]     # goal, bedroom, in front of the desk
 start_yaw: 0.5
-camera: {width: 160, height: 120}
 # Run-time budget (<= 10 min on 2 cores, aim 3): fewer, cheaper keyframes and NBV solves.
+camera: {width: 128, height: 96}
 planning:
   waypoint_spacing: 1.0  # metres between local waypoints (one NBV + keyframe each)
 mapping:
-  iterations_per_keyframe: 8
+  iterations_per_keyframe: 6
   window: 3
 risk:
   alpha_cap: 3.0  # metres; far above gamma, bounds the risk-field search
 nbv:
-  seeds: 3
+  seeds: 2
   refine_top: 1
   max_iterations: 3
   min_step: 0.02
+loop:
+  seed_views: 4
+  explore_views: 4
