@@ -6,22 +6,23 @@ path, EIG gain). ``--quick``: the tiny room at test-speed settings instead.
 The run's folder (report, figures) goes to benchmarks/results/loop_run/ (or --run-dir).
 """
 
+import os
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import parse_args, write_results  # noqa: E402
+from _common import parse_args, write_results
 
-from drake_riskview.config import SCENARIOS_DIR, load_scenario  # noqa: E402
-from drake_riskview.loop import run_scenario  # noqa: E402
+from drake_riskview.config import SCENARIOS_DIR, load_scenario
+from drake_riskview.loop import run_scenario
 
 KEYS = ("status", "reason", "goal_reached", "collisions", "min_clearance_m", "path_length_m",
         "shortest_path_length_m", "shortest_grid_path_length_m", "path_length_ratio",
         "safety_avar_mean_m", "shortest_safety_avar_mean_m", "safety_ratio", "safety_avar_min_m",
         "shortest_safety_avar_min_m", "shortest_min_clearance_m", "eig_gain_pct",
         "eig_gain_mean_pct", "nbv_views", "keyframes", "splats", "plans", "proxies",
-        "explorations", "sim_time_s", "wall_time_s")
+        "explorations", "sim_time_s", "wall_time_s", "cpu_time_s")
 
 
 def main():
@@ -38,7 +39,7 @@ def main():
     m = run_scenario(scenario, run_dir, progress=False)
     wall = time.perf_counter() - t0
     res = {k: m.get(k) for k in KEYS}
-    res.update(scenario=scenario.name, quick=bool(args.quick), bench_wall_time_s=wall,
+    res.update(load_average_1min=os.getloadavg()[0], scenario=scenario.name, quick=bool(args.quick), bench_wall_time_s=wall,
                run_dir=str(run_dir), camera=[scenario.camera.width, scenario.camera.height])
     for stage, t in (m.get("timings") or {}).items():
         res[f"stage_{stage}_total_s"] = t["total_s"]

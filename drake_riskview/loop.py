@@ -38,6 +38,9 @@ from drake_riskview.atomic import atomic_path, write_json, write_text
 from drake_riskview.config import Scenario, dump_scenario
 
 TERMINAL_OK = "goal_reached"
+# Occupied cells over the risk heat map: near-black, so they do not read as mid-range α in the
+# (grey-centred) cividis colour map.
+OCCUPIED_OVER_RISK_RGB = (0.08, 0.08, 0.08)
 
 
 class _Progress:
@@ -200,6 +203,7 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
     from drake_riskview.systems.handles import StageTimer
 
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     status = {"state": "starting", "reason": "", "scenario": scenario.name, "out_dir": str(out),
@@ -291,7 +295,8 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
         status["errors"].append(traceback.format_exc())
     finally:
         bar.close()
-    metrics = _write_report(scenario, out, status, loop_parts, sim, timer, mc, t_start, draw)
+    metrics = _write_report(scenario, out, status, loop_parts, sim, timer, mc, t_start, draw,
+                            cpu_start=cpu_start)
     return metrics
 
 
@@ -309,7 +314,8 @@ def _try(status, name, fn):
     return None
 
 
-def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start, draw=None) -> dict:
+def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start, draw=None, *,
+                  cpu_start: float | None = None) -> dict:
     """Write everything that exists; the order puts the cheap, essential files first."""
     from drake_riskview import metrics as M
 
@@ -463,6 +469,10 @@ def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start, d
 
         _try(status, "meshcat_html", html)
     metrics["wall_time_s"] = time.perf_counter() - t_start
+    # CPU seconds of this process (all its threads): on a shared machine, a better guide than
+    # wall time to how long the run takes on an idle one.
+    if cpu_start is not None:
+        metrics["cpu_time_s"] = time.process_time() - cpu_start
     status["wall_time_s"] = metrics["wall_time_s"]
     write_json(out / "metrics.json", _jsonable(metrics))
     status["outputs"]["metrics_json"] = "ok"
@@ -480,7 +490,7 @@ def _nbv_metrics(records, enabled: bool) -> dict:
     opt = np.array([r.eig for r in records], float)
     nom = np.array([r.nominal_eig for r in records], float)
     ok = np.isfinite(opt) & np.isfinite(nom)
-    m = {"nbv_enabled": bool(enabled), "nbv_views": int(len(records)),
+    m = {"nbv_enabled": bool(enabled), "nbv_views": len(records),
          "eig_optimized": opt.tolist(), "eig_nominal": nom.tolist(),
          "eig_gain_pct": None, "eig_gain_mean_pct": None, "eig_gain_median_pct": None,
          "nbv_yaw_change_mean_rad": None}
@@ -513,7 +523,7 @@ def _topdown_with_risk(path, occupancy, risk, paths, proxies, gamma):
     grid2, occ2 = F._layer_2d(grid, np.asarray(occ, bool), None if grid.ndim == 2 else
                               (grid.lower[2], grid.upper[2]), np.any, "occupancy")
     rgba = np.zeros(occ2.shape + (4,))
-    rgba[occ2] = (*cfg.occupied_rgb, 1.0)
+    rgba[occ2] = (*OCCUPIED_OVER_RISK_RGB, 1.0)
     ax.imshow(np.transpose(rgba, (1, 0, 2)), origin="lower", extent=F.grid_extent(grid2),
               interpolation="nearest")
     F.plot_paths(ax, paths, cfg=cfg)

@@ -15,7 +15,7 @@ their end points only.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -94,7 +94,7 @@ def evaluate_path(
     collisions = samples closer than the robot radius) of one path. Keys get `prefix`."""
     path = _check_path(path)[:, :2]
     pts = resample_polyline(path, step)
-    out = {f"{prefix}path_length_m": path_length(path), f"{prefix}samples": int(len(pts))}
+    out = {f"{prefix}path_length_m": path_length(path), f"{prefix}samples": len(pts)}
     if alpha_fn is not None:
         a = np.asarray(alpha_fn(pts), dtype=float)
         s = _stats(a, f"{prefix}safety_avar")
@@ -385,7 +385,7 @@ def audit_path_ellipsoids(
     coll = sep <= 1.0
     hit[np.unique(seg_idx[coll])] = True
     out.update(collisions=_count_runs(hit), colliding_segments=int(hit.sum()),
-               colliding_splats=int(len(np.unique(spl_idx[coll]))),
+               colliding_splats=len(np.unique(spl_idx[coll])),
                min_separation=float(sep.min()), segment_collides=hit)
     return out
 

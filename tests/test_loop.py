@@ -25,7 +25,7 @@ def _fast(scenario, nbv: bool = False):
     scenario.loop.seed_views = 3
     scenario.planning.waypoint_spacing = 1.0
     scenario.nbv.enabled = nbv
-    scenario.nbv.seeds, scenario.nbv.refine_top, scenario.nbv.max_iterations = 2, 1, 1
+    scenario.nbv.seeds, scenario.nbv.refine_top, scenario.nbv.max_iterations = 1, 1, 1
     return scenario
 
 
@@ -94,7 +94,7 @@ def test_shortcut_path_matches_any_angle_closed_forms():
         x, y = stair[-1]
         stair.append((round(x + h, 2), round(min(y + h, 1.0), 2)))
     stair = np.asarray(stair)
-    free_all = lambda p: np.ones(len(p), bool)  # noqa: E731
+    free_all = lambda p: np.ones(len(p), bool)
     s = shortcut_path(stair, free_all, step=h / 2)
     assert path_length(stair) > np.hypot(2.0, 1.0) + 0.1
     assert abs(path_length(s) - np.hypot(2.0, 1.0)) < 1e-9

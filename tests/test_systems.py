@@ -15,8 +15,17 @@ from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import LoopConfig, PlanningConfig, RobotConfig
 from drake_riskview.grid import GridSpec
 from drake_riskview.systems import (
-    BaseController, LocalPlanner, LocalPlanResult, MapHandle, NbvSelector, NbvYaws,
-    PlanSnapshot, Progress, RiskField, RiskSnapshot, SplatMapper,
+    BaseController,
+    LocalPlanner,
+    LocalPlanResult,
+    MapHandle,
+    NbvSelector,
+    NbvYaws,
+    PlanSnapshot,
+    Progress,
+    RiskField,
+    RiskSnapshot,
+    SplatMapper,
 )
 from drake_riskview.systems.risk import _Empty
 
@@ -141,7 +150,7 @@ def test_local_planner_seeds_plans_and_reaches_goal():
         return LocalPlanResult(ok=True, path=np.linspace(start, goal, 5), subgoal=goal)
 
     dut, ctx, loop, _ = _planner(plan_fn)
-    port = lambda n: dut.GetOutputPort(n).Eval(ctx)  # noqa: E731
+    port = lambda n: dut.GetOutputPort(n).Eval(ctx)
     dut.GetInputPort("pose").FixValue(ctx, [0.0, 0.0, 0.3])
     dut.GetInputPort("risk").FixValue(ctx, _Empty())
     dut.GetInputPort("progress").FixValue(ctx, Progress())
@@ -252,8 +261,8 @@ def test_base_controller_drives_turns_and_captures():
     dut.GetInputPort("plan").FixValue(ctx, plan)
     dut.GetInputPort("nbv_yaws").FixValue(ctx, _Empty())
     dut.GetInputPort("map").FixValue(ctx, handle)
-    pose = lambda: dut.GetOutputPort("base_pose").Eval(ctx)  # noqa: E731
-    progress = lambda: dut.GetOutputPort("progress").Eval(ctx)  # noqa: E731
+    pose = lambda: dut.GetOutputPort("base_pose").Eval(ctx)
+    progress = lambda: dut.GetOutputPort("progress").Eval(ctx)
     dut.ExecuteForcedEvents(ctx)  # adopt the plan
     dut.ExecuteForcedEvents(ctx)  # at r^0 already: ask for its view
     assert progress().mode == "wait_nbv" and progress().nbv_request == (3, 0, 0)

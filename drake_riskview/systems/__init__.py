@@ -3,7 +3,14 @@ of the whole Diagram. See handles.py for the values on the abstract ports and th
 
 from drake_riskview.systems.controller import BaseController, ControllerState, controller_step
 from drake_riskview.systems.handles import (
-    MapHandle, NbvYaws, PlannerStatus, PlanSnapshot, Progress, RiskSnapshot, StageTimer,
+    MapHandle,
+    NbvRecord,
+    NbvYaws,
+    PlannerStatus,
+    PlanSnapshot,
+    Progress,
+    RiskSnapshot,
+    StageTimer,
 )
 from drake_riskview.systems.mapper import SplatMapper
 from drake_riskview.systems.nbv import NbvSelector
@@ -11,7 +18,22 @@ from drake_riskview.systems.planner import LocalPlanner, LocalPlanResult, Planne
 from drake_riskview.systems.risk import RiskField
 
 __all__ = [
-    "BaseController", "ControllerState", "controller_step", "MapHandle", "NbvYaws",
-    "PlannerStatus", "PlanSnapshot", "Progress", "RiskSnapshot", "StageTimer", "SplatMapper",
-    "NbvSelector", "LocalPlanner", "LocalPlanResult", "PlannerState", "planner_step", "RiskField",
+    "BaseController",
+    "ControllerState",
+    "LocalPlanResult",
+    "LocalPlanner",
+    "MapHandle",
+    "NbvSelector",
+    "NbvRecord",
+    "NbvYaws",
+    "PlanSnapshot",
+    "PlannerState",
+    "PlannerStatus",
+    "Progress",
+    "RiskField",
+    "RiskSnapshot",
+    "SplatMapper",
+    "StageTimer",
+    "controller_step",
+    "planner_step",
 ]
