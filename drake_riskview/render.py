@@ -3,16 +3,19 @@
 Same contract as `render_dense.py` (its docstring states it once: near culling, EWA projection with
 ``eps2d`` dilation, the k-σ ellipse and ``min_alpha`` rules, front-to-back compositing by camera
 depth, un-normalised expected depth), but sparse: instead of every (pixel, splat) pair it lists only
-the pairs inside each splat's bounding box, vectorised:
+the pairs inside each splat's ellipse, vectorised:
 
 1. project the splats (``project_gaussians``), sort them by camera depth;
-2. per splat, the box of pixels that can pass both rules: the ellipse dᵀΣ⁻¹d ≤ r² with
-   r² = min(k², 2 ln(o / min_alpha)) (beyond it α < min_alpha) has half-widths r√Σxx, r√Σyy;
-3. enumerate the box pixels of all splats at once (repeat_interleave), keep the pairs that pass
-   the exact rules, stable-sort them by pixel (the depth order survives inside each pixel);
+2. per splat, the ellipse dᵀΣ⁻¹d ≤ r² outside which a pair fails a rule, r² = min(k²,
+   2 ln(o / min_alpha)); per pixel row of it the exact column interval (plus a tiny slack);
+3. enumerate those pixels of all splats at once (two repeat_interleaves), stable-sort the pairs
+   by pixel (the depth order survives inside each pixel); pairs that fail the exact rules get
+   α = 0 and so change nothing;
 4. transmittance T = exp(segmented exclusive cumsum of log(1 − α)) (the cumsum in float64, so a
    long run of pairs does not lose precision in float32), weights w = α T;
-5. composite with ``index_add``.
+5. composite with per-row 1-D scatter_adds. Per-pair features are kept feature-major
+   [FEAT_DIM, M] (contiguous rows); the compositing has a closed-form backward written in torch
+   ops, so it can itself be differentiated (create_graph, for ∂Fisher/∂X_WC).
 
 Gradients flow to every splat tensor and to ``X_WC`` (through p_C and the rotation of Σ).
 ``fisher.py`` uses the internal `PairCapture` hook to get per-(pixel, splat) gradients.
@@ -132,12 +135,6 @@ FEAT_MEAN2D, FEAT_CONIC, FEAT_OPACITY, FEAT_COLOR, FEAT_DEPTH = (
     slice(0, 2), slice(2, 5), slice(5, 6), slice(6, 9), slice(9, 10)
 )
 FEAT_DIM = 10
-
-
-def _maha(d: torch.Tensor, conic: torch.Tensor) -> torch.Tensor:
-    """dᵀ Σ⁻¹ d for d [M, 2] and conic (A, B, C) [M, 3]."""
-    dx, dy = d[:, 0], d[:, 1]
-    return conic[:, 0] * dx * dx + 2.0 * conic[:, 1] * dx * dy + conic[:, 2] * dy * dy
 
 
 def _enumerate_pairs(
