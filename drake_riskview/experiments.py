@@ -463,7 +463,7 @@ def _nbv_variants(scenario, gmap, rf, observed, nbv_csv, cfg: EvalConfig, seed: 
             eigs[v].append(float(res.eig))
             if v == cfg.nbv_variants[0]:
                 nominal.append(float(res.nominal_eig))
-    out = {"views": int(len(pick)), "nominal_eig": nominal, "eig": eigs, "seconds": secs,
+    out = {"views": len(pick), "nominal_eig": nominal, "eig": eigs, "seconds": secs,
            "gain_pct": {v: M.eig_gain_pct(eigs[v], nominal) for v in cfg.nbv_variants}}
     return out
 

@@ -42,11 +42,12 @@ if [[ ! -x "$VENV/bin/python" ]]; then
   log "creating virtual environment $VENV"
   "$PY" -m venv "$VENV"
 fi
-log "installing $TORCH_SPEC (CPU build) and drake_riskview[dev,gpu] into $VENV"
+log "installing $TORCH_SPEC (CPU build) and drake_riskview[dev,gpu,ray] into $VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
 # torch first and pinned: a bare 'torch' requirement would pull a multi-GB CUDA build.
 "$VENV/bin/python" -m pip install -q "$TORCH_SPEC"
 # gsplat is installed for its pure-torch reference projection (used by tests); it has no CPU rasterizer.
-"$VENV/bin/python" -m pip install -q -e ".[dev,gpu]" "$TORCH_SPEC"
+# ray (~80 MB wheel, core only) is installed for the benchmark's Ray-vs-serial test (tests/test_experiments.py).
+"$VENV/bin/python" -m pip install -q -e ".[dev,gpu,ray]" "$TORCH_SPEC"
 echo "$want" > "$STAMP"
 log "done"

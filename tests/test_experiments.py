@@ -11,7 +11,7 @@ import pytest
 
 from drake_riskview import experiments as X
 from drake_riskview import metrics as M
-from drake_riskview.config import BenchmarkScene, BenchmarkSpec, EvalConfig, SCENARIOS_DIR
+from drake_riskview.config import SCENARIOS_DIR, BenchmarkScene, BenchmarkSpec, EvalConfig
 
 
 # ------------------------------------------------------------------------------------------------
@@ -292,3 +292,12 @@ def test_ray_local_sweep_equals_serial(tmp_path):
         assert not diff, diff
     # Different seeds give different maps (the seed reaches the run).
     assert _numbers(serial[0]["metrics"]) != _numbers(serial[1]["metrics"])
+
+
+def test_cli_benchmark_bad_spec_is_a_clean_error(tmp_path, capsys):
+    from drake_riskview import cli
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nscenes: []\nunknown_key: 1\n")
+    assert cli.main(["benchmark", "--spec", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "bad.yaml" in capsys.readouterr().err
