@@ -163,6 +163,9 @@ class ViewObjective:
             if self.render_cfg is not None:
                 kwargs["cfg"] = self.render_cfg
             keep = self._in_guard_band(X_WC.detach())
+            if keep is not None and not keep.any():  # nothing in view: keep one splat so the
+                # Fisher backend never sees an empty map (EIG is then ~ the λ_c terms alone)
+                keep[0] = True
             if keep is None:
                 H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
             else:

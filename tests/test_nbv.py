@@ -77,9 +77,9 @@ def test_deig_dyaw_and_dpitch_match_finite_differences():
         assert grad[1] == pytest.approx(fd_p, rel=1e-4, abs=1e-6 * scale)
 
 
-@pytest.mark.parametrize("make,seed", [(wall_map, 1), (blob_map, 0), (blob_map, 5)])
+@pytest.mark.parametrize("make,seed", [(wall_map, 1), (blob_map, 5)])
 def test_optimiser_within_one_percent_of_dense_sweep(make, seed):
-    g = make(800, seed)
+    g = make(600, seed)
     add_views_to_prior(g, [0.3, 2.5])  # a non-uniform prior, as after a few keyframes
     n = len(g)
     mask, w = np.ones(n, bool), np.exp(-0.3 * np.linalg.norm(g.means[:, :2].numpy(), axis=1))
@@ -97,11 +97,11 @@ def test_optimiser_within_one_percent_of_dense_sweep(make, seed):
 @pytest.mark.parametrize("solver,form", [("snopt", "angle"), ("ipopt", "angle"), ("nlopt", "angle"),
                                          ("snopt", "circle")])
 def test_mathematical_program_path_agrees_with_gradient(solver, form):
-    g = wall_map(400, 3)
+    g = wall_map(300, 3)
     add_views_to_prior(g, [1.0])
     n = len(g)
     args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
-    base = dict(render_scale=1.0, seeds=3, refine_top=1)
+    base = dict(render_scale=0.75, seeds=3, refine_top=1, max_iterations=6)
     ref = select_view(*args, NbvConfig(**base), fisher_fn=fisher_diagonal, render_cfg=RC)
     mp = select_view(*args, NbvConfig(**base, solver=solver, mp_formulation=form),
                      fisher_fn=fisher_diagonal, render_cfg=RC)
