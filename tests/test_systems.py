@@ -315,3 +315,30 @@ def test_planner_step_proxy_counts_as_reached_but_a_frontier_move_does_not(explo
     # A proxy of waypoint 1 reached -> on to waypoint 2; a frontier move's end -> still waypoint 1.
     assert new.segment == (1 if explore else 2)
     np.testing.assert_allclose(goals[-1], reference[new.segment])
+
+
+def test_safe_waypoints_never_cut_a_corner_and_match_arc_length_spacing_in_the_open():
+    from drake_riskview.planning import extract_waypoints
+    from drake_riskview.systems.cores import safe_waypoints
+
+    grid = GridSpec((0.0, 0.0), 0.1, (31, 31))
+    # Dense 4-connected path along the bottom row, then up the right column (an L).
+    path = np.array([[0.1 * i, 0.0] for i in range(31)] + [[3.0, 0.1 * j] for j in range(1, 31)])
+    passable = np.ones(grid.shape, bool)
+    np.testing.assert_allclose(safe_waypoints(path, passable, grid, 1.0),
+                               extract_waypoints(path, 1.0))
+    # Only the L itself is passable: no chord may leave it, so the corner must be a waypoint.
+    passable = np.zeros(grid.shape, bool)
+    passable[:, 0] = True
+    passable[30, :] = True
+    wps = safe_waypoints(path, passable, grid, 1.0)
+    chords = np.vstack([path[:1], wps])
+    for a, b in zip(chords[:-1], chords[1:]):
+        pts = a + np.linspace(0, 1, 200)[:, None] * (b - a)
+        idx = grid.world_to_index(pts)
+        assert passable[idx[:, 0], idx[:, 1]].all(), (a, b)
+    assert any(np.allclose(w, [3.0, 0.0]) for w in wps) and np.allclose(wps[-1], [3.0, 3.0])
+    # The arc length between consecutive waypoints never exceeds the spacing.
+    arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    at = [arc[np.flatnonzero(np.all(np.isclose(path, w), axis=1))[0]] for w in wps]
+    assert np.all(np.diff(np.concatenate([[0], at])) <= 1.0 + 1e-9)

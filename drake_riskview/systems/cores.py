@@ -56,6 +56,49 @@ def observed_free_2d(observed, grid2: GridSpec, body_z) -> np.ndarray | None:
     return free if free.shape == tuple(grid2.shape) else None
 
 
+def safe_waypoints(
+    path: np.ndarray,  # [K, 2] metres, the dense A* cell path (start first)
+    passable: np.ndarray,  # [grid.shape] bool, cells the robot may cross
+    grid: GridSpec,  # the 2-D planning grid
+    spacing: float,  # metres, the target arc length between waypoints
+) -> np.ndarray:
+    """Local waypoints from an A* path, start excluded, end included, [M, 2] metres.
+
+    Like `planning.extract_waypoints` (a waypoint every `spacing` metres of arc length), but the
+    base drives in straight lines between waypoints, and a chord between two path cells can cut a
+    corner of an unsafe region that the path itself goes around. So a waypoint is also placed
+    wherever the chord from the previous one to the next path cell would leave the passable
+    cells (checked every half grid spacing): every segment the robot drives stays in cells
+    that are passable or on the A* path.
+    """
+    path = np.asarray(path, dtype=float)[:, :2]
+    if len(path) < 2:
+        return path.copy()
+    ok = np.asarray(passable, dtype=bool).copy()
+    cells = np.clip(grid.world_to_index(path), 0, np.asarray(grid.shape) - 1)
+    ok[cells[:, 0], cells[:, 1]] = True  # the path's own cells (the start may be unsafe)
+    step = 0.5 * grid.spacing
+
+    def chord_ok(a, b) -> bool:
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+        pts = a + (np.arange(n + 1)[:, None] / n) * (b - a)
+        idx = grid.world_to_index(pts)
+        inside = np.all((idx >= 0) & (idx < np.asarray(grid.shape)), axis=1)
+        return bool(np.all(inside) and np.all(ok[idx[:, 0], idx[:, 1]]))
+
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    picks, last, arc = [], 0, 0.0
+    for i in range(1, len(path)):
+        arc += seg[i - 1]
+        if i == len(path) - 1:
+            break
+        if arc >= spacing - 1e-9 or not chord_ok(path[last], path[i + 1]):
+            picks.append(i)
+            last, arc = i, 0.0
+    picks.append(len(path) - 1)
+    return path[picks].copy()
+
+
 def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -> LoopCores:
     """The real cores for `scenario`: mapping.SplatMapper + observed space, the AV@R risk field,
     planning.plan_segment + forward_mask, and nbv.select_view with proximity weights (or the
@@ -105,7 +148,10 @@ def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -
                                    subgoal=lp.subgoal, is_proxy=bool(lp.is_proxy),
                                    reason=f"{lp.status.value}: {lp.reason}") if lp.ok else \
                 LocalPlanResult(ok=False, reason=f"{lp.status.value}: {lp.reason}")
-        path = np.asarray(lp.waypoints, dtype=float)[:, :2]  # start excluded, last = subgoal
+        # Start excluded, last = subgoal; straight chords between them stay safe.
+        passable = risk.safe if risk.safe is not None else np.ones(risk.grid.shape, bool)
+        path = safe_waypoints(np.asarray(lp.path, dtype=float)[:, :2], passable, risk.grid,
+                              scenario.planning.waypoint_spacing)
         a_path = risk.field.at(path) if risk.field is not None else np.full(len(path), np.inf)
         a_path = np.where(np.isfinite(a_path), a_path, np.where(a_path > 0, a_path, 0.0))
         mask = planning.forward_mask(path, a_path, scenario.planning.mask_beta1,
