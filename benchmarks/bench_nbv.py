@@ -31,7 +31,8 @@ from drake_riskview.splats import random_room_map  # noqa: E402
 ROOM = (6.0, 5.0, 2.5)  # metres
 MASK_RADIUS = 3.0  # metres: forward-mask stand-in
 TRAIN_VIEWS = [((1.0, 1.0), 0.6), ((1.2, 3.8), -0.5), ((3.0, 2.5), math.pi)]  # (x, y), yaw
-POSES = [((2.5, 2.0), 0.0), ((4.0, 3.0), 2.0), ((1.5, 2.5), -1.0)]  # NBV positions, nominal yaw
+# NBV positions and nominal yaws (each nominal view looks into the forward mask).
+POSES = [((2.5, 2.0), math.pi), ((4.0, 3.0), 0.3), ((1.5, 2.5), -1.6)]
 
 
 def main():
