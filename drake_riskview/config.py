@@ -231,6 +231,10 @@ class LoopConfig:
     # snapshot in the recording every this many map versions (each one adds to meshcat.html).
     draw_period: float = 1.0
     record_map_every: int = 4
+    # torch intra-op threads during a run (restored afterwards); 0 = leave torch's default.
+    # The loop's tensors are small (<= 160x120 images): on 2 shared cores more threads mostly
+    # spin and contend (measured 5x slower wall time with torch's default than with 1).
+    torch_threads: int = 1
 
 
 @dataclass

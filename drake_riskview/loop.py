@@ -213,6 +213,7 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
     write_text(out / "scenario.yaml", dump_scenario(scenario))
     wall_budget = scenario.loop.max_wall_time if max_wall_time is None else max_wall_time
     timer = StageTimer()
+    threads_before = _set_torch_threads(scenario.loop.torch_threads)
     loop_parts = sim = None
     mc = draw = None
     bar = _Progress(len(scenario.reference_waypoints) - 1, progress)
@@ -295,9 +296,23 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
         status["errors"].append(traceback.format_exc())
     finally:
         bar.close()
-    metrics = _write_report(scenario, out, status, loop_parts, sim, timer, mc, t_start, draw,
-                            cpu_start=cpu_start)
+    try:
+        metrics = _write_report(scenario, out, status, loop_parts, sim, timer, mc, t_start, draw,
+                                cpu_start=cpu_start)
+    finally:
+        _set_torch_threads(threads_before)
     return metrics
+
+
+def _set_torch_threads(n: int | None) -> int | None:
+    """Set torch's intra-op thread count to n (> 0); return the previous count (None: unchanged)."""
+    if not n or n <= 0:
+        return None
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    return before
 
 
 def _try(status, name, fn):

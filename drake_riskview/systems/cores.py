@@ -56,6 +56,26 @@ def observed_free_2d(observed, grid2: GridSpec, body_z) -> np.ndarray | None:
     return free if free.shape == tuple(grid2.shape) else None
 
 
+def known_clear(free: np.ndarray, observed, grid2: GridSpec, body_z, radius: float) -> np.ndarray:
+    """Observed-free cells with no never-observed cell within `radius` metres, [grid2.shape] bool.
+
+    The risk field only knows the surfaces the camera has seen: next to an unseen face of an
+    obstacle (its cells are UNKNOWN, it has no splats) α is large although the obstacle is
+    close. Requiring the robot's whole footprint to be known (free or observed occupied; the
+    latter is already kept away by α ≥ γ > radius) closes that gap."""
+    from scipy import ndimage
+
+    from drake_riskview.observed import UNKNOWN
+
+    col = np.asarray(observed.column_state(body_z))
+    unknown = (col == UNKNOWN) & ~free if col.shape == free.shape else ~free
+    n = int(np.ceil(radius / grid2.spacing))
+    ii, jj = np.mgrid[-n:n + 1, -n:n + 1]
+    disk = (ii**2 + jj**2) * grid2.spacing**2 <= radius**2 + 1e-12
+    near_unknown = ndimage.binary_dilation(unknown, structure=disk)
+    return free & ~near_unknown
+
+
 def safe_waypoints(
     path: np.ndarray,  # [K, 2] metres, the dense A* cell path (start first)
     passable: np.ndarray,  # [grid.shape] bool, cells the robot may cross
@@ -128,7 +148,8 @@ def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -
         free = observed_free_2d(handle.observed, grid2, body_z)
         safe = alpha >= gamma
         if free is not None and scenario.risk.unknown_is_unsafe:
-            safe = safe & free
+            safe = safe & known_clear(free, handle.observed, grid2, body_z,
+                                      scenario.robot.radius)
         return RiskSnapshot(grid=grid2, alpha=alpha, safe=safe, observed_free=free,
                             map_version=handle.version, capture_count=handle.capture_count,
                             field=rf)
