@@ -16,9 +16,10 @@ start_yaw: 0.5
 # Run-time budget (<= 10 min on 2 cores, aim 3): fewer, cheaper keyframes and NBV solves.
 camera: {width: 128, height: 96}
 planning:
-  # metres; the doorways are 1 m wide, so their centre is 0.5 m from the jambs: at the default
-  # 0.45 the AV@R margin (k(0.05) = 2.06 splat sigmas) closes them.
-  gamma: 0.35
+  # metres: just above the robot radius (0.25). The doorways are 1 m wide and the mapped splats
+  # have sigma ~0.1 m, so the AV@R (k(0.05) = 2.06 sigmas) at a doorway's centre is only ~0.3 m:
+  # at the default 0.45 (or 0.35) every doorway is closed.
+  gamma: 0.27
   waypoint_spacing: 1.0  # metres between local waypoints (one NBV + keyframe each)
 mapping:
   iterations_per_keyframe: 6
