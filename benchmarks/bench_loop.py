@@ -3,7 +3,7 @@ time, simulated time, per-stage timings (mapping, risk field, planning, NBV, obs
 the run's outcome (goal, collisions, path length and AV@R safety vs the ground-truth shortest
 path, EIG gain). ``--quick``: the tiny room at test-speed settings instead.
 
-The run's folder (report, figures) goes to benchmarks/results/loop_run/ (or --run-dir).
+The run's folder (report, figures, map) goes to runs/bench_loop/ (git-ignored).
 """
 
 import os
@@ -34,7 +34,7 @@ def main():
         scenario.loop.seed_views = 4
     else:
         scenario = load_scenario(SCENARIOS_DIR / "default_apartment.yaml")
-    run_dir = Path(args.out).with_suffix("").parent / "loop_run"
+    run_dir = Path(__file__).resolve().parent.parent / "runs" / "bench_loop"
     t0 = time.perf_counter()
     m = run_scenario(scenario, run_dir, progress=False)
     wall = time.perf_counter() - t0
