@@ -225,11 +225,15 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
             # Meshcat is a local web server, which DRAKE_ALLOW_NETWORK=none forbids; the scripts
             # set "none" to keep package:// downloads off. Allow only Meshcat for this process
             # (package downloads stay forbidden) when the user asked for the live view.
-            allow = os.environ.get("DRAKE_ALLOW_NETWORK")
+            allow = env_before = os.environ.get("DRAKE_ALLOW_NETWORK")
             if allow is not None and "meshcat" not in allow.split(":"):
                 os.environ["DRAKE_ALLOW_NETWORK"] = "meshcat" if allow in ("", "none") \
                     else f"{allow}:meshcat"
-            mc = viz.start_meshcat(0)
+            try:
+                mc = viz.start_meshcat(0)
+            finally:  # the server is up (or failed): give the process its setting back
+                if env_before is not None:
+                    os.environ["DRAKE_ALLOW_NETWORK"] = env_before
         from drake_riskview.robot import add_robot_and_scene  # noqa: F401  (import check)
         from drake_riskview.scenes import scene_geometry
 

@@ -7,6 +7,7 @@ distances from groundtruth.py), reach the goal, and be longer but safer than the
 """
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -74,8 +75,12 @@ def test_unreachable_goal_ends_with_status_and_report(tmp_path):
     sc.reference_waypoints = [[0.6, 1.0], [2.0, 1.75]]  # the goal is inside the crate
     sc.loop.explore_views = 2
     sc.planning.max_explore_retries = 1
-    m = run_scenario(sc, tmp_path, progress=False)
+    env = os.environ.get("DRAKE_ALLOW_NETWORK")
+    m = run_scenario(sc, tmp_path, progress=False, meshcat=True)  # also the Meshcat recording
+    assert os.environ.get("DRAKE_ALLOW_NETWORK") == env  # allowed for Meshcat only while starting
     status = json.loads((tmp_path / "status.json").read_text())
+    assert status["outputs"]["meshcat_html"]["frames"] >= 2, status["outputs"]
+    assert (tmp_path / "meshcat.html").stat().st_size > 100_000
     assert status["state"] == "unreachable" and "waypoint 1" in status["reason"]
     assert status["finished"] and m["goal_reached"] is False and m["collisions"] == 0
     for name in ("metrics.json", "executed_path.csv", "map.ply", "topdown.png"):
