@@ -130,8 +130,9 @@ def run_drive(scenario, out_dir: Path, *, frames: int = 4, progress: bool = True
     return metrics
 
 
-def _status(out_dir: Path, status: str, **extra) -> None:
-    write_json(out_dir / "status.json", {"status": status, "time": time.time(), **extra})
+def _status(out_dir: Path, state: str, reason: str = "", **extra) -> None:
+    """status.json with the same keys as the closed loop's report (loop.run_scenario)."""
+    write_json(out_dir / "status.json", {"state": state, "reason": reason, "time": time.time(), **extra})
 
 
 def cmd_run(args) -> int:
@@ -153,8 +154,10 @@ def cmd_run(args) -> int:
               f"collisions {m.get('collisions')}, min clearance {fmt(m.get('min_clearance_m'))} m\n"
               f"  path {fmt(m.get('path_length_m'))} m vs shortest {fmt(m.get('shortest_path_length_m'))} m; "
               f"AV@R safety mean {fmt(m.get('safety_avar_mean_m'))} m vs shortest "
-              f"{fmt(m.get('shortest_safety_avar_mean_m'))} m; wall {m['wall_time_s']:.1f} s",
-              file=sys.stderr)
+              f"{fmt(m.get('shortest_safety_avar_mean_m'))} m; wall {m['wall_time_s']:.1f} s\n"
+              f"  NBV views {m.get('nbv_views')}, EIG gain over the nominal view "
+              f"{fmt(m.get('eig_gain_pct'))} % (summed), {fmt(m.get('eig_gain_median_pct'))} % "
+              f"(median per waypoint)", file=sys.stderr)
         print(out_dir.resolve())
         return 0 if m.get("status") == "goal_reached" else 1
     _status(out_dir, "running", scenario=scenario.name)
@@ -162,15 +165,15 @@ def cmd_run(args) -> int:
     try:
         metrics = run_drive(scenario, out_dir, frames=args.frames, progress=not args.no_progress)
     except KeyboardInterrupt:
-        _status(out_dir, "interrupted", wall_time_s=time.perf_counter() - t0)
+        _status(out_dir, "interrupted", "stopped by the user (Ctrl-C)", wall_time_s=time.perf_counter() - t0)
         print(f"interrupted; partial outputs in {out_dir}", file=sys.stderr)
         return 130
     except RiskviewError as e:
-        _status(out_dir, "failed", error=str(e), wall_time_s=time.perf_counter() - t0)
+        _status(out_dir, "failed", str(e), wall_time_s=time.perf_counter() - t0)
         print(f"drake-riskview: {e}", file=sys.stderr)
         return 2
     except Exception as e:
-        _status(out_dir, "failed", error=f"{type(e).__name__}: {e}", wall_time_s=time.perf_counter() - t0)
+        _status(out_dir, "failed", f"{type(e).__name__}: {e}", wall_time_s=time.perf_counter() - t0)
         raise
     _status(out_dir, "done", wall_time_s=metrics["wall_time_s"])
     print(f"shortest path {metrics['shortest_path_length_m']:.2f} m, reference "
