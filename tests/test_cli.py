@@ -1,4 +1,6 @@
-"""The main job end to end on the tiny room, and its failure handling."""
+"""The CLI: the drive-only job end to end on the tiny room, and failure handling of `run`.
+
+The closed loop itself (the default `run`) is tested end to end in test_loop.py."""
 
 import json
 import math
@@ -15,10 +17,11 @@ TINY = str(SCENARIOS_DIR / "tiny_room.yaml")
 
 def test_run_on_tiny_room_writes_a_consistent_folder(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = cli.main(["run", "--scenario", TINY, "--out", str(out), "--no-progress", "--frames", "3"])
+    rc = cli.main(["run", "--scenario", TINY, "--out", str(out), "--no-progress", "--frames", "3",
+                   "--drive-only"])
     assert rc == 0
     assert capsys.readouterr().out.strip() == str(out.resolve())
-    assert json.loads((out / "status.json").read_text())["status"] == "done"
+    assert json.loads((out / "status.json").read_text())["state"] == "done"
     m = json.loads((out / "metrics.json").read_text())
     for key in ("shortest_path_length_m", "reference_length_m", "render_time_per_frame_s", "wall_time_s"):
         assert m[key] > 0
@@ -41,9 +44,9 @@ def test_interrupt_leaves_a_status_file(tmp_path, monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(cli, "run_drive", boom)
-    rc = cli.main(["run", "--scenario", TINY, "--out", str(tmp_path), "--no-progress"])
+    rc = cli.main(["run", "--scenario", TINY, "--out", str(tmp_path), "--no-progress", "--drive-only"])
     assert rc == 130
-    assert json.loads((tmp_path / "status.json").read_text())["status"] == "interrupted"
+    assert json.loads((tmp_path / "status.json").read_text())["state"] == "interrupted"
 
 
 def test_bad_scenario_fails_with_a_message(tmp_path, capsys):
@@ -54,7 +57,7 @@ def test_bad_scenario_fails_with_a_message(tmp_path, capsys):
     assert rc == 2
     assert "goal" in capsys.readouterr().err
     st = json.loads((tmp_path / "o" / "status.json").read_text())
-    assert st["status"] == "failed" and "inside an obstacle" in st["error"]
+    assert st["state"] == "failed" and "inside an obstacle" in st["reason"]
 
 
 def test_reference_poses_step_and_heading():
