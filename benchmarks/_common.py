@@ -18,14 +18,23 @@ def parse_args(description: str) -> argparse.Namespace:
     return ap.parse_args()
 
 
-def best_time(fn, repeats: int = 3) -> float:
-    """Best wall time of `repeats` calls of fn(), seconds (best-of is robust to a noisy machine)."""
+def best_time(fn, repeats: int = 3, clock=time.perf_counter) -> float:
+    """Best of `repeats` calls of fn(), seconds (best-of is robust to a noisy machine).
+
+    `clock` is the timer: wall time by default; `time.process_time` gives process CPU time (all
+    threads), less sensitive to other jobs on a shared machine (up to T × wall with T threads).
+    """
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
+
+
+def best_cpu_time(fn, repeats: int = 3) -> float:
+    """Best process CPU time of `repeats` calls of fn(), seconds (see `best_time`)."""
+    return best_time(fn, repeats, clock=time.process_time)
 
 
 def write_results(path: str, results: dict) -> None:

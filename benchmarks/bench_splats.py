@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import torch
 
-from benchmarks._common import best_time, parse_args, write_results
+from benchmarks._common import best_cpu_time, best_time, parse_args, write_results
 from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose
 from drake_riskview.config import RenderConfig
 from drake_riskview.fisher import fisher_diagonal
@@ -84,17 +84,6 @@ class PeakRss:
         peak = self._status("VmHWM") if self.exact else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         self.mb = max(0.0, peak - self.base)
         return False
-
-
-def best_cpu_time(fn, repeats: int = 3) -> float:
-    """Best process CPU time (all threads) of `repeats` calls, seconds: less sensitive than wall
-    time to other jobs on a shared machine (with T threads it is up to T × the wall time)."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t0)
-    return best
 
 
 def _fwd_bwd(gmap, cam, X_WC, cfg):
