@@ -51,11 +51,13 @@ def test_interrupt_leaves_a_status_file(tmp_path, monkeypatch):
 
 def test_bad_scenario_fails_with_a_message(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("reference_waypoints: [[0.6, 1.0], [2.0, 1.75]]\n"
+    # The start lies inside the crate: a scenario error, reported before anything runs. (A goal
+    # inside an obstacle is an ordinary "unreachable" outcome of the loop: see test_loop.py.)
+    bad.write_text("reference_waypoints: [[2.0, 1.75], [0.6, 1.0]]\n"
                    "scene: {kind: sdf, file: package://drake_riskview/scenes/tiny_room/tiny_room.sdf}\n")
     rc = cli.main(["run", "--scenario", str(bad), "--out", str(tmp_path / "o"), "--no-progress"])
     assert rc == 2
-    assert "goal" in capsys.readouterr().err
+    assert "start" in capsys.readouterr().err
     st = json.loads((tmp_path / "o" / "status.json").read_text())
     assert st["state"] == "failed" and "inside an obstacle" in st["reason"]
 

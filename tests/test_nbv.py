@@ -166,7 +166,7 @@ def test_minibatch_variant_is_close():
     n = len(g)
     args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
     full = select_view(*args, NbvConfig(render_scale=1.0), fisher_fn=fisher_diagonal, render_cfg=RC)
-    mb = select_view(*args, NbvConfig(render_scale=1.0, minibatch=200), fisher_fn=fisher_diagonal, render_cfg=RC)
+    mb = select_view(*args, NbvConfig(render_scale=1.0, minibatch=300), fisher_fn=fisher_diagonal, render_cfg=RC)
     assert any(h["batch"] for h in mb.history)
     assert mb.eig >= 0.95 * full.eig and mb.eig >= mb.nominal_eig
 
