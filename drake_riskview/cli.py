@@ -159,7 +159,7 @@ def cmd_run(args) -> int:
               f"{fmt(m.get('eig_gain_pct'))} % (summed), {fmt(m.get('eig_gain_median_pct'))} % "
               f"(median per waypoint)", file=sys.stderr)
         print(out_dir.resolve())
-        return 0 if m.get("status") == "goal_reached" else 1
+        return {"goal_reached": 0, "failed": 2}.get(m.get("status"), 1)
     _status(out_dir, "running", scenario=scenario.name)
     t0 = time.perf_counter()
     try:

@@ -36,6 +36,7 @@ import numpy as np
 
 from drake_riskview.atomic import atomic_path, write_json, write_text
 from drake_riskview.config import Scenario, dump_scenario
+from drake_riskview.errors import SceneError
 
 TERMINAL_OK = "goal_reached"
 # Occupied cells over the risk heat map: near-black, so they do not read as mid-range α in the
@@ -141,6 +142,23 @@ class LiveDrawer:
         return c if c.shape[1] == 3 else np.column_stack([c, np.zeros(len(c))])
 
 
+def _check_waypoints_free(scenario: Scenario, geometry) -> None:
+    """Raise SceneError (groundtruth.check_scenario's message) when the start or the goal lies
+    inside an obstacle (or within the robot radius of one): a broken scenario, not a run.
+    An obstacle-free goal that the loop cannot reach safely ends as "unreachable" instead."""
+    from drake_riskview import groundtruth as gt_mod
+
+    gt = gt_mod.GroundTruth.from_geometry(geometry)
+    r = scenario.robot
+    ends = [scenario.reference_waypoints[0], scenario.reference_waypoints[-1]]
+    c = gt.body_clearance(np.asarray(ends, float)[:, :2], r.body_z_min, r.body_z_max,
+                          scenario.scene.gt_height_step)
+    if np.any(c <= r.radius):
+        gt_mod.scenario_ground_truth(scenario, gt)  # raises SceneError with the full message
+        raise SceneError(f"start or goal {ends} is within the robot radius {r.radius} m of an "
+                         "obstacle; move it into free space")
+
+
 def _scene_ground_truth(scenario: Scenario, geometry):
     """(clearance_fn [N,2] -> [N], occupancy (grid2, occupied), shortest path [L,2] (the
     any-angle shortcut of the grid path), the 8-connected grid path [L',2], errors): each None
@@ -239,6 +257,7 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
 
         geometry = scene_geometry(scenario)
         timer.add("build_scene_geometry", time.perf_counter() - t0)
+        _check_waypoints_free(scenario, geometry)
         t0 = time.perf_counter()
         if cores is None:
             from drake_riskview.robot import X_BC_from_config, pinhole_from_config
@@ -294,6 +313,8 @@ def run_scenario(scenario: Scenario, out_dir, *, meshcat: bool = False, progress
             status["reason"] = f"simulated time reached loop.max_sim_time = {scenario.loop.max_sim_time} s"
     except KeyboardInterrupt:
         status["state"], status["reason"] = "interrupted", "stopped by the user (Ctrl-C)"
+    except SceneError as e:  # a start or goal inside an obstacle: a scenario error, no run
+        status["state"], status["reason"] = "failed", str(e)
     except Exception as e:  # a failing stage still leaves a report
         status["state"] = "failed"
         status["reason"] = f"{type(e).__name__}: {e}"

@@ -72,7 +72,9 @@ def test_closed_loop_reaches_goal_safely(tmp_path):
 @pytest.mark.slow
 def test_unreachable_goal_ends_with_status_and_report(tmp_path):
     sc = _fast(load_scenario(SCENARIOS_DIR / "tiny_room.yaml"))
-    sc.reference_waypoints = [[0.6, 1.0], [2.0, 1.75]]  # the goal is inside the crate
+    # The goal is free, but no cell within the proxy radius of it is safe at this gamma.
+    sc.reference_waypoints = [[0.6, 1.0], [3.4, 1.6]]
+    sc.planning.gamma = 0.8
     sc.loop.explore_views = 2
     sc.planning.max_explore_retries = 1
     env = os.environ.get("DRAKE_ALLOW_NETWORK")
