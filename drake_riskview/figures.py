@@ -21,6 +21,7 @@ import numpy as np
 from drake_riskview.atomic import atomic_path
 from drake_riskview.errors import InputError
 from drake_riskview.grid import GridSpec
+from drake_riskview.metrics import eig_gain_pct, eig_gain_per_view_pct
 
 # The paper's colours: ground-truth shortest path red, risk-averse executed path green. Shared with
 # viz.py (Meshcat) so the 3-D view and the figures agree.
@@ -240,12 +241,8 @@ def risk_figure(
 # ------------------------------------------------------------------------------------------------
 # EIG per waypoint
 # ------------------------------------------------------------------------------------------------
-def eig_gain_percent(optimized, nominal) -> np.ndarray:
-    """Per-waypoint % EIG gain of the optimised view over the nominal one, [K] (NaN where the
-    nominal EIG is 0)."""
-    o, n = np.asarray(optimized, dtype=float), np.asarray(nominal, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(n != 0, 100.0 * (o - n) / np.abs(n), np.nan)
+# Per-waypoint gains: one definition, in metrics (re-exported under this module's older name).
+eig_gain_percent = eig_gain_per_view_pct
 
 
 def eig_figure(
@@ -253,7 +250,8 @@ def eig_figure(
     title: str = "EIG per waypoint", cfg: FigureConfig | None = None,
 ) -> Path:
     """Grouped bars of EIG of the optimised vs the nominal (heading along the path) view at each
-    local waypoint, with the mean % gain in the title. ``optimized``, ``nominal``: [K]."""
+    local waypoint, with the % gain of the summed EIG and the median per-waypoint gain in the
+    title (a mean of ratios is dominated by waypoints whose nominal EIG is ~0). ``optimized``, ``nominal``: [K]."""
     cfg = cfg or FigureConfig()
     o, n = np.asarray(optimized, dtype=float), np.asarray(nominal, dtype=float)
     if o.ndim != 1 or o.shape != n.shape:
@@ -270,9 +268,10 @@ def eig_figure(
     ax.set_ylabel("EIG")
     if len(k):
         ax.set_xticks(k)
-    gain = eig_gain_percent(o, n)
-    if np.any(np.isfinite(gain)):
-        title = f"{title} (mean gain {np.nanmean(gain):+.1f} %)"
+    summed = eig_gain_pct(o, n)
+    per_view = eig_gain_per_view_pct(o, n)
+    if summed is not None:
+        title = f"{title} (summed gain {summed:+.1f} %, median {np.nanmedian(per_view):+.1f} %)"
     ax.set_title(title)
     ax.legend(loc="best", fontsize="small")
     return save_figure(fig, out)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_riskview import metrics as M
 from drake_riskview.atomic import atomic_path, write_json, write_text
 from drake_riskview.config import Scenario, dump_scenario
 from drake_riskview.errors import SceneError
@@ -357,7 +358,6 @@ def _try(status, name, fn):
 def _write_report(scenario, out: Path, status, parts, sim, timer, mc, t_start, draw=None, *,
                   cpu_start: float | None = None) -> dict:
     """Write everything that exists; the order puts the cheap, essential files first."""
-    from drake_riskview import metrics as M
 
     ref = np.asarray(scenario.reference_waypoints, float)[:, :2]
     ctx = sim.get_context() if sim is not None else None
@@ -529,18 +529,15 @@ def _nbv_metrics(records, enabled: bool) -> dict:
     over waypoints with a positive nominal EIG (the paper's table reports per-view gains)."""
     opt = np.array([r.eig for r in records], float)
     nom = np.array([r.nominal_eig for r in records], float)
-    ok = np.isfinite(opt) & np.isfinite(nom)
     m = {"nbv_enabled": bool(enabled), "nbv_views": len(records),
          "eig_optimized": opt.tolist(), "eig_nominal": nom.tolist(),
          "eig_gain_pct": None, "eig_gain_mean_pct": None, "eig_gain_median_pct": None,
          "nbv_yaw_change_mean_rad": None}
-    if ok.any() and nom[ok].sum() > 0:
-        m["eig_gain_pct"] = float(100.0 * (opt[ok].sum() - nom[ok].sum()) / nom[ok].sum())
-        pos = ok & (nom > 0)
-        if pos.any():
-            g = 100.0 * (opt[pos] - nom[pos]) / nom[pos]
-            m["eig_gain_mean_pct"] = float(g.mean())
-            m["eig_gain_median_pct"] = float(np.median(g))
+    m["eig_gain_pct"] = M.eig_gain_pct(opt, nom)
+    g = M.eig_gain_per_view_pct(opt, nom)
+    if m["eig_gain_pct"] is not None and np.isfinite(g).any():
+        m["eig_gain_mean_pct"] = float(np.nanmean(g))
+        m["eig_gain_median_pct"] = float(np.nanmedian(g))
     if len(records):
         d = [abs((r.yaw - r.nominal_yaw + math.pi) % (2 * math.pi) - math.pi) for r in records]
         m["nbv_yaw_change_mean_rad"] = float(np.mean(d))

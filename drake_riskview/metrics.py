@@ -488,3 +488,13 @@ def eig_gain_pct(variant, nominal) -> float | None:
     if not ok.any() or n[ok].sum() <= 0:
         return None
     return float(100.0 * (v[ok].sum() - n[ok].sum()) / n[ok].sum())
+
+
+def eig_gain_per_view_pct(variant, nominal) -> np.ndarray:
+    """Per-waypoint % EIG gain of a view variant [K] over the nominal views [K], [K]; NaN where the
+    nominal EIG is not positive or either value is not finite (EIG is non-negative)."""
+    v, n = np.asarray(variant, float), np.asarray(nominal, float)
+    ok = np.isfinite(v) & np.isfinite(n) & (n > 0)
+    out = np.full(v.shape, np.nan)
+    out[ok] = 100.0 * (v[ok] - n[ok]) / n[ok]
+    return out
