@@ -328,9 +328,12 @@ def plan_segment(
             cand &= reach.ravel()
         if not cand.any():
             why = "reachable " if cfg.proxy_reachable_only else ""
-            return fail(PlanStatus.NO_PROXY, f"goal cell is unsafe (alpha={alpha[tuple(g_loc + lo)]:.3f} < "
-                        f"gamma={cfg.gamma}) and no {why}safe cell lies within delta={delta} m of it; "
-                        f"explore (look around, widen delta)", is_proxy=True, region=region)
+            a_goal = float(alpha[tuple(g_loc + lo)])
+            unsafe = (f"alpha={a_goal:.3f} < gamma={cfg.gamma}" if a_goal < cfg.gamma
+                      else "not observed free yet")
+            return fail(PlanStatus.NO_PROXY, f"goal cell is unsafe ({unsafe}) and no {why}safe cell "
+                        f"lies within delta={delta} m of it; explore (look around, widen delta)",
+                        is_proxy=True, region=region)
         ci = np.nonzero(cand)[0]
         order = np.lexsort((ci, dist[ci], -a_r.ravel()[ci]))  # max alpha, then nearest, then index
         target = np.array(np.unravel_index(ci[order[0]], a_r.shape))

@@ -1,4 +1,7 @@
-# A procedurally generated apartment (rooms, doors, furniture) from scene.seed; sweeps change the seed.
+# A procedurally generated apartment (rooms, 1 m doors, furniture) from scene.seed; sweeps change the
+# seed. The reference is only start -> goal across the apartment, so the robot has to find its way
+# through unknown rooms by frontier exploration (no proxy subgoal exists until the goal region is
+# seen): max_explore_retries counts retries without progress towards the waypoint.
 name: procedural
 scene:
   kind: procedural
@@ -7,4 +10,23 @@ scene:
   procedural_rooms: 4
 reference_waypoints: [[0.6, 0.6], [9.4, 7.4]]
 start_yaw: 0.0
-camera: {width: 160, height: 120}
+# Same run-time budget and doorway-compatible safety threshold as the default apartment
+# (see default_apartment.yaml for why gamma is just above the robot radius).
+camera: {width: 128, height: 96}
+planning:
+  gamma: 0.27
+  waypoint_spacing: 1.0
+  max_explore_retries: 8
+mapping:
+  iterations_per_keyframe: 6
+  window: 3
+risk:
+  alpha_cap: 3.0
+nbv:
+  seeds: 2
+  refine_top: 1
+  max_iterations: 3
+  min_step: 0.02
+loop:
+  seed_views: 4
+  explore_views: 4
