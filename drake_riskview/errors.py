@@ -19,3 +19,9 @@ class MapFileError(RiskviewError, ValueError):
 
 class InputError(RiskviewError, ValueError):
     """An array argument has the wrong shape, dtype or non-finite values."""
+
+
+class EmptyFrameError(InputError):
+    """A frame has no valid depth pixel (all 0, inf, NaN or outside the range): nothing to map.
+
+    Callers that stream frames (the closed loop) skip such a frame; direct callers get the error."""

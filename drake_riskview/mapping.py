@@ -31,7 +31,7 @@ import torch
 
 from drake_riskview.camera import PinholeCamera, backproject_depth
 from drake_riskview.config import MappingConfig, RenderConfig
-from drake_riskview.errors import InputError
+from drake_riskview.errors import EmptyFrameError, InputError
 
 @dataclass
 class KeyframeStats:
@@ -266,7 +266,7 @@ class SplatMapper:
         with np.errstate(invalid="ignore"):
             valid = np.isfinite(depth) & (depth >= self.camera.near) & (depth <= self.camera.far)
         if not valid.any():
-            raise InputError(
+            raise EmptyFrameError(
                 "depth has no valid pixel (all 0, inf, NaN or outside the camera's "
                 f"[{self.camera.near}, {self.camera.far}] m range): nothing to map; skip this frame"
             )

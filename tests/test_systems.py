@@ -100,6 +100,29 @@ def test_splat_mapper_captures_once_per_request():
     assert len(cores) == 2
 
 
+def test_splat_mapper_skips_a_frame_with_nothing_to_map():
+    """A frame without valid depth (e.g. facing open space beyond z_far) is skipped by the map,
+    still carved into observed space, and the run goes on."""
+    from drake_riskview.config import MappingConfig, RenderConfig
+    from drake_riskview.mapping import SplatMapper as MapCore
+
+    cam = PinholeCamera.from_fov(8, 6, 1.0)
+    observed = FakeObserved()
+    dut = SplatMapper(make_core=lambda: (MapCore(cam, MappingConfig(), RenderConfig()), observed),
+                      camera=cam, period=0.1)
+    ctx = dut.CreateDefaultContext()
+    rgb, depth = _images()
+    far = ImageDepth32F(8, 6)
+    far.mutable_data[:] = np.inf
+    for name, v in [("rgb", rgb), ("depth", far), ("X_WC", RigidTransform()), ("capture_request", [1.0])]:
+        dut.GetInputPort(name).FixValue(ctx, v)
+    dut.ExecuteForcedEvents(ctx)
+    handle = dut.GetOutputPort("map").Eval(ctx)
+    assert handle.capture_count == 1 and observed.calls == 1
+    assert "no valid pixel" in handle.keyframes[0]["stats"]["skipped"]
+    assert len(handle.core.map) == 0
+
+
 def _snapshot(version, captures=None, shape=(5, 4)):
     grid = GridSpec((0.0, 0.0), 0.5, shape)
     alpha = np.full(shape, float(version))

@@ -57,23 +57,25 @@ def observed_free_2d(observed, grid2: GridSpec, body_z) -> np.ndarray | None:
 
 
 def known_clear(free: np.ndarray, observed, grid2: GridSpec, body_z, radius: float) -> np.ndarray:
-    """Observed-free cells with no never-observed cell within `radius` metres, [grid2.shape] bool.
+    """Observed-free cells whose robot footprint (a disk of `radius` metres) holds neither a
+    never-observed nor an observed-occupied cell, [grid2.shape] bool.
 
-    The risk field only knows the surfaces the camera has seen: next to an unseen face of an
-    obstacle (its cells are UNKNOWN, it has no splats) α is large although the obstacle is
-    close. Requiring the robot's whole footprint to be known (free or observed occupied; the
-    latter is already kept away by α ≥ γ > radius) closes that gap."""
+    The risk field only knows the surfaces the map has splats for: next to an unseen face of an
+    obstacle (its cells are UNKNOWN) or a surface whose splats are missing or were pruned (its
+    cells are OCCUPIED: depth rays ended there) α is large although the obstacle is close.
+    Requiring the robot's whole footprint to be observed free closes both gaps; the depth
+    measurements are an independent witness next to the splat map."""
     from scipy import ndimage
 
-    from drake_riskview.observed import UNKNOWN
+    from drake_riskview.observed import FREE
 
     col = np.asarray(observed.column_state(body_z))
-    unknown = (col == UNKNOWN) & ~free if col.shape == free.shape else ~free
+    blocked = (col != FREE) & ~free if col.shape == free.shape else ~free
     n = int(np.ceil(radius / grid2.spacing))
     ii, jj = np.mgrid[-n:n + 1, -n:n + 1]
     disk = (ii**2 + jj**2) * grid2.spacing**2 <= radius**2 + 1e-12
-    near_unknown = ndimage.binary_dilation(unknown, structure=disk)
-    return free & ~near_unknown
+    near_blocked = ndimage.binary_dilation(blocked, structure=disk)
+    return free & ~near_blocked
 
 
 def safe_waypoints(

@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from drake_riskview.errors import InputError
+from drake_riskview.errors import EmptyFrameError, InputError
 from drake_riskview.systems.handles import MapHandle
 
 
@@ -96,7 +96,10 @@ class SplatMapper(LeafSystem):
         depth = depth_from_image(self._depth.Eval(context))
         X_WC = self._X_WC.Eval(context).GetAsMatrix4()
         t0 = time.perf_counter()
-        stats = handle.core.add_keyframe(rgb, depth, X_WC)
+        try:
+            stats = handle.core.add_keyframe(rgb, depth, X_WC)
+        except EmptyFrameError as e:  # e.g. facing open space beyond z_far: nothing to map
+            stats = {"skipped": str(e)}
         handle.timer.add("mapping", time.perf_counter() - t0)
         if handle.observed is not None:
             t0 = time.perf_counter()
