@@ -147,6 +147,10 @@ class RiskConfig:
     # Observed space (2-D projection over body heights): a column is free when none of its
     # layers is occupied and at least this fraction of them has been observed free.
     column_free_fraction: float = 0.5
+    # A cell is OCCUPIED when it holds a ray end point and hits >= this fraction of all rays that
+    # touched it. 0 = any hit (the default: a measured surface is an obstacle, however many rays
+    # grazed the cell on their way to a wall further on); 0.5 = a majority vote.
+    occupied_hit_fraction: float = 0.0
     observe_stride: int = 1  # observed space: carve every stride-th pixel (rows and columns)
 
 

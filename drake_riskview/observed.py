@@ -6,8 +6,10 @@ cells the segment crosses (exact voxel traversal, vectorised over all rays) get 
 the cell holding the end point an "occupied" vote. Depth conventions (Drake's ImageDepth32F):
 +inf means "nothing before z_far", so the ray is free up to ``camera.far`` with no hit; depths
 beyond ``far`` are treated the same; 0 (nearer than z_near), NaN and values below ``near`` are
-skipped. A cell is OCCUPIED when it has at least one hit and no more passes than hits, FREE when
-it has passes otherwise, UNKNOWN when no ray touched it.
+skipped. A cell is OCCUPIED when it has at least one hit and hits ≥
+``RiskConfig.occupied_hit_fraction`` × (hits + passes) — by default any hit, because rays that
+graze a wall-face cell on their way to the wall further on would otherwise out-vote the hits and
+open the wall —, FREE when it has passes otherwise, UNKNOWN when no ray touched it.
 
 2-D projection (ground robots): a column over the robot's body heights is OCCUPIED if any of
 its layers is, FREE if none is occupied and at least ``RiskConfig.column_free_fraction`` of its
@@ -115,6 +117,9 @@ class ObservedSpace:
         self.cfg = cfg if cfg is not None else RiskConfig()
         if not 0.0 <= self.cfg.column_free_fraction <= 1.0:
             raise ConfigError(f"risk.column_free_fraction must be in [0, 1], got {self.cfg.column_free_fraction}")
+        if not 0.0 <= self.cfg.occupied_hit_fraction <= 1.0:
+            raise ConfigError(f"risk.occupied_hit_fraction must be in [0, 1], got "
+                              f"{self.cfg.occupied_hit_fraction}")
         if self.cfg.observe_stride < 1:
             raise ConfigError(f"risk.observe_stride must be >= 1, got {self.cfg.observe_stride}")
         self.free_count = np.zeros(grid.shape, dtype=np.int32)  # rays that passed through
@@ -123,7 +128,8 @@ class ObservedSpace:
     @property
     def state(self) -> np.ndarray:
         """[grid.shape] uint8: UNKNOWN (0), FREE (1), OCCUPIED (2)."""
-        occ = (self.hit_count > 0) & (self.hit_count >= self.free_count)
+        hits, passes = self.hit_count, self.free_count
+        occ = (hits > 0) & (hits >= self.cfg.occupied_hit_fraction * (hits + passes))
         out = np.where(self.free_count > 0, FREE, UNKNOWN).astype(np.uint8)
         out[occ] = OCCUPIED
         return out

@@ -1,5 +1,7 @@
 """Observed space: vectorised voxel traversal and carving equal a brute-force per-ray reference."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -78,7 +80,10 @@ def test_integrate_matches_per_ray_reference(rng):
     free, hit = carve_reference(GRID, depth, cam, X_WC)
     assert np.array_equal(obs.free_count, free) and np.array_equal(obs.hit_count, hit)
     st = obs.state
-    assert np.array_equal(st == OCCUPIED, (hit > 0) & (hit >= free))
+    assert np.array_equal(st == OCCUPIED, hit > 0)  # default: any hit is a surface
+    majority = ObservedSpace(GRID, dataclasses.replace(obs.cfg, occupied_hit_fraction=0.5))
+    majority.free_count, majority.hit_count = obs.free_count, obs.hit_count
+    assert np.array_equal(majority.state == OCCUPIED, (hit > 0) & (hit >= free))
     assert np.array_equal(st == UNKNOWN, (hit == 0) & (free == 0))
 
 

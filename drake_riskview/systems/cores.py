@@ -4,6 +4,8 @@ and the algorithm modules keep their own APIs."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drake_riskview.config import Scenario
@@ -71,9 +73,12 @@ def known_clear(free: np.ndarray, observed, grid2: GridSpec, body_z, radius: flo
 
     col = np.asarray(observed.column_state(body_z))
     blocked = (col != FREE) & ~free if col.shape == free.shape else ~free
-    n = int(np.ceil(radius / grid2.spacing))
+    # Conservative in the cell size: a blocked cell whose square can reach into the footprint,
+    # i.e. whose centre lies within radius + h/√2 (half the cell diagonal), blocks the cell.
+    reach = radius + grid2.spacing * math.sqrt(0.5)
+    n = int(np.ceil(reach / grid2.spacing))
     ii, jj = np.mgrid[-n:n + 1, -n:n + 1]
-    disk = (ii**2 + jj**2) * grid2.spacing**2 <= radius**2 + 1e-12
+    disk = (ii**2 + jj**2) * grid2.spacing**2 <= reach**2 + 1e-12
     near_blocked = ndimage.binary_dilation(blocked, structure=disk)
     return free & ~near_blocked
 
