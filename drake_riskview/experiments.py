@@ -709,13 +709,19 @@ def _fmt(v) -> str:
     return str(v).replace("|", "/").replace("\n", " ")
 
 
+def _columns(rows: list[dict]) -> list[str]:
+    """Table columns: the keys of the first row in order, then new keys of later rows."""
+    cols = list(rows[0].keys())
+    for r in rows[1:]:
+        cols += [k for k in r if k not in cols]
+    return cols
+
+
 def markdown_table(rows: list[dict]) -> str:
     """A GitHub Markdown table of `rows` (columns = keys of the first row, in order)."""
     if not rows:
         return "(none)\n"
-    cols = list(rows[0].keys())
-    for r in rows[1:]:
-        cols += [k for k in r if k not in cols]
+    cols = _columns(rows)
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     lines += ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in rows]
     return "\n".join(lines) + "\n"
@@ -727,9 +733,7 @@ def csv_table(rows: list[dict]) -> str:
 
     if not rows:
         return ""
-    cols = list(rows[0].keys())
-    for r in rows[1:]:
-        cols += [k for k in r if k not in cols]
+    cols = _columns(rows)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
