@@ -22,6 +22,7 @@ import numpy as np
 
 from drake_riskview.errors import InputError, SceneError
 from drake_riskview.grid import GridSpec
+from drake_riskview.metrics import path_length
 
 # A generic, non-axis-aligned ray direction for parity tests: no face of a box-built world is
 # parallel to it, and grid-aligned query points do not hit tile seams exactly.
@@ -250,10 +251,8 @@ def shortest_path(grid: GridSpec, occupied: np.ndarray, start, goal) -> Shortest
     return ShortestPath(grid.index_to_world(idx), dist[g] * grid.spacing, idx)
 
 
-def polyline_length(points) -> float:
-    """Length (metres) of a polyline [K, D]."""
-    p = np.asarray(points, float)
-    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
+# Length (metres) of a polyline [K, D]: one definition, in metrics.
+polyline_length = path_length
 
 
 @dataclass
