@@ -19,11 +19,11 @@ Ordinary outcomes (no proxy, unreachable, outside the grid) are typed results, n
 from __future__ import annotations
 
 import enum
-import heapq
 import itertools
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -77,21 +77,130 @@ def neighbour_offsets(ndim: int, connectivity: int) -> np.ndarray:
     return np.array(steps, dtype=np.int64)
 
 
-def grid_heuristic(shape, goal, spacing: float, connectivity: int) -> np.ndarray:
-    """Exact obstacle-free shortest-path length (metres) from every cell to `goal` under the
-    given connectivity: Manhattan for 4/6, octile for 8, its 3-D analogue for 26. [shape]."""
-    d = np.abs(np.indices(shape) - np.asarray(goal).reshape((-1,) + (1,) * len(shape))).astype(float)
-    if connectivity in (4, 6):
-        return spacing * d.sum(axis=0)
-    d = -np.sort(-d, axis=0)  # descending per cell
-    if len(shape) == 2:
-        return spacing * (d[0] + (math.sqrt(2) - 1) * d[1])
-    return spacing * (d[0] + (math.sqrt(2) - 1) * d[1] + (math.sqrt(3) - math.sqrt(2)) * d[2])
+_SQRT2_M1 = math.sqrt(2.0) - 1.0
+_SQRT3_M_SQRT2 = math.sqrt(3.0) - math.sqrt(2.0)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _heuristic(v, t_coord, pstrides, spacing, octile):
+    """Obstacle-free shortest-path length (metres) from flat cell v to the goal: Manhattan for 4/6
+    connectivity, octile for 8, its 3-D analogue for 26 (admissible and consistent)."""
+    d0 = d1 = d2 = 0.0  # |coordinate differences|, unused axes 0
+    r = v
+    for a in range(len(pstrides)):
+        c = r // pstrides[a]
+        r -= c * pstrides[a]
+        x = float(abs(c - t_coord[a]))
+        if a == 0:
+            d0 = x
+        elif a == 1:
+            d1 = x
+        else:
+            d2 = x
+    if not octile:
+        return spacing * (d0 + d1 + d2)
+    hi = max(d0, d1, d2)
+    lo = min(d0, d1, d2)
+    mid = d0 + d1 + d2 - hi - lo
+    return spacing * (hi + _SQRT2_M1 * mid + _SQRT3_M_SQRT2 * lo)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _heap_put(kf, kh, kv, pos, i, f, h, v):
+    """Store entry (f, h, v) at heap slot i."""
+    kf[i] = f
+    kh[i] = h
+    kv[i] = v
+    pos[v] = i
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sift_up(kf, kh, kv, pos, i, f, h, v):
+    """Place entry (f, h, v) at slot i or above: order is lower f first, then lower h (closer to
+    the goal, which expands fewer cells on the many ties of grid metrics)."""
+    while i > 0:
+        p = (i - 1) >> 1
+        if f < kf[p] or (f == kf[p] and h < kh[p]):
+            _heap_put(kf, kh, kv, pos, i, kf[p], kh[p], kv[p])
+            i = p
+        else:
+            break
+    _heap_put(kf, kh, kv, pos, i, f, h, v)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sift_down(kf, kh, kv, pos, size, f, h, v):
+    """Place entry (f, h, v) at the root or below, in a heap of `size` slots."""
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and (kf[c + 1] < kf[c] or (kf[c + 1] == kf[c] and kh[c + 1] < kh[c])):
+            c += 1
+        if kf[c] < f or (kf[c] == f and kh[c] < h):
+            _heap_put(kf, kh, kv, pos, i, kf[c], kh[c], kv[c])
+            i = c
+        else:
+            break
+    _heap_put(kf, kh, kv, pos, i, f, h, v)
+
+
+@numba.njit(cache=True, nogil=True)
+def _astar_kernel(free, mult, offsets, lengths, src, dst, t_coord, pstrides, spacing, octile, limit):
+    """A* over the flat padded grid `free` [n] uint8 (1 = passable; the border is 0 so offsets
+    never wrap), step cost lengths[k] × mult[v] on entering v. An indexed binary heap with
+    decrease-key holds each open cell once, keys stored in heap order. Returns (g [n],
+    parent [n], expansions, found)."""
+    n = len(free)
+    g = np.full(n, np.inf)
+    hc = np.full(n, -1.0)  # heuristic per cell, -1 until computed
+    parent = np.full(n, -1, dtype=np.int64)
+    pos = np.full(n, -1, dtype=np.int64)  # heap slot, -1 when not in the heap
+    closed = free == 0  # blocked or already expanded
+    kf = np.empty(n)
+    kh = np.empty(n)
+    kv = np.empty(n, dtype=np.int64)
+    g[src] = 0.0
+    hc[src] = _heuristic(src, t_coord, pstrides, spacing, octile)
+    _heap_put(kf, kh, kv, pos, 0, hc[src], hc[src], src)
+    size = 1
+    expansions = 0
+    while size > 0:
+        u = kv[0]
+        pos[u] = -1
+        size -= 1
+        if size > 0:
+            _sift_down(kf, kh, kv, pos, size, kf[size], kh[size], kv[size])
+        if u == dst:
+            return g, parent, expansions, True
+        closed[u] = True
+        expansions += 1
+        if expansions > limit:
+            break
+        gu = g[u]
+        for k in range(len(offsets)):
+            v = u + offsets[k]
+            if closed[v]:
+                continue
+            nv = gu + lengths[k] * mult[v]
+            if nv < g[v]:
+                g[v] = nv
+                parent[v] = u
+                if hc[v] < 0.0:
+                    hc[v] = _heuristic(v, t_coord, pstrides, spacing, octile)
+                if pos[v] < 0:
+                    size += 1
+                    _sift_up(kf, kh, kv, pos, size - 1, nv + hc[v], hc[v], v)
+                else:
+                    _sift_up(kf, kh, kv, pos, pos[v], nv + hc[v], hc[v], v)
+    return g, parent, expansions, False
 
 
 def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, *,
           multiplier: np.ndarray | None = None, max_expansions: int = 0):
-    """Shortest path on a boolean grid by A* (heapq, flat indices, precomputed offsets).
+    """Shortest path on a boolean grid by A* (compiled with numba: binary heap, flat indices on a
+    grid padded by one blocked cell, so neighbour offsets never wrap).
 
     Args:
       passable: [shape] bool (2-D or 3-D); the start is treated as passable.
@@ -103,85 +212,33 @@ def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, 
     """
     shape = passable.shape
     nd = len(shape)
-    pshape = tuple(n + 2 for n in shape)  # a False border: neighbour offsets never wrap
-    free_p = np.zeros(pshape, dtype=bool)
-    free_p[tuple(slice(1, -1) for _ in shape)] = passable
+    steps = neighbour_offsets(nd, connectivity)
+    pshape = tuple(n + 2 for n in shape)
+    inner = tuple(slice(1, -1) for _ in shape)
+    free_p = np.zeros(pshape, dtype=np.uint8)
+    free_p[inner] = passable
     s = tuple(int(i) + 1 for i in start)
     t = tuple(int(i) + 1 for i in goal)
-    free_p[s] = True
+    free_p[s] = 1
+    mult_p = np.ones(pshape)
+    if multiplier is not None:
+        mult_p[inner] = multiplier
     strides = np.array([int(np.prod(pshape[a + 1:])) for a in range(nd)], dtype=np.int64)
-    steps = neighbour_offsets(nd, connectivity)
-    nbrs = [(int(o), float(spacing * math.sqrt(float((d * d).sum()))))
-            for o, d in zip(steps @ strides, steps)]
-    H = grid_heuristic(pshape, t, spacing, connectivity).ravel().tolist()
-    free = bytearray(free_p.ravel().tobytes())
-    n = len(free)
-    src = int(np.dot(s, strides))
-    dst = int(np.dot(t, strides))
-    g = [math.inf] * n
-    parent = [-1] * n
-    ok = free  # passable and not yet expanded: one lookup per neighbour
-    g[src] = 0.0
-    heap = [(H[src], H[src], src)]
-    push, pop = heapq.heappush, heapq.heappop
-    expansions = 0
-    limit = max_expansions if max_expansions > 0 else n + 1
-    found = False
-    if multiplier is None:
-        while heap:
-            _, _, u = pop(heap)
-            if not ok[u]:
-                continue
-            if u == dst:
-                found = True
-                break
-            ok[u] = 0
-            expansions += 1
-            if expansions > limit:
-                break
-            gu = g[u]
-            for off, L in nbrs:
-                v = u + off
-                if ok[v]:
-                    nv = gu + L
-                    if nv < g[v]:
-                        g[v] = nv
-                        parent[v] = u
-                        hv = H[v]
-                        push(heap, (nv + hv, hv, v))
-    else:
-        mult_p = np.ones(pshape)
-        mult_p[tuple(slice(1, -1) for _ in shape)] = multiplier
-        mult = mult_p.ravel().tolist()
-        while heap:
-            _, _, u = pop(heap)
-            if not ok[u]:
-                continue
-            if u == dst:
-                found = True
-                break
-            ok[u] = 0
-            expansions += 1
-            if expansions > limit:
-                break
-            gu = g[u]
-            for off, L in nbrs:
-                v = u + off
-                if ok[v]:
-                    nv = gu + L * mult[v]
-                    if nv < g[v]:
-                        g[v] = nv
-                        parent[v] = u
-                        hv = H[v]
-                        push(heap, (nv + hv, hv, v))
+    offsets = steps @ strides
+    lengths = spacing * np.sqrt((steps * steps).sum(axis=1).astype(float))
+    src, dst = int(np.dot(s, strides)), int(np.dot(t, strides))
+    limit = max_expansions if max_expansions > 0 else free_p.size + 1
+    g, parent, expansions, found = _astar_kernel(
+        free_p.ravel(), mult_p.ravel(), offsets, lengths, src, dst, np.array(t, dtype=np.int64),
+        strides, float(spacing), connectivity in (8, 26), int(limit))
     if not found:
-        return None, math.inf, expansions, expansions > limit
+        return None, math.inf, int(expansions), expansions > limit
     chain = [dst]
     while chain[-1] != src:
-        chain.append(parent[chain[-1]])
+        chain.append(int(parent[chain[-1]]))
     flat = np.array(chain[::-1], dtype=np.int64)
     idx = np.stack(np.unravel_index(flat, pshape), axis=-1) - 1
-    return idx, g[dst], expansions, False
+    return idx, float(g[dst]), int(expansions), False
 
 
 def grid_graph(passable: np.ndarray, spacing: float, connectivity: int, *, start=None,
