@@ -137,13 +137,13 @@ class RiskConfig:
     unknown_is_unsafe: bool = True  # never plan through cells no depth ray has observed
     # Ground mode: splats whose mean lies below this height (metres) are the floor, not obstacles.
     ground_ignore_below: float = 0.05
-    knn_start: int = 12  # risk field: neighbours fetched per point before the exact bound is checked
-    dominance_neighbours: int = 16  # risk field: neighbours tried when dropping dominated splats (0 = off)
+    # Risk field search: edge of the buckets (cubes) splats and grid points are sorted into, metres.
+    bucket_size: float = 0.3
+    prune_dominated: bool = True  # risk field: drop splats that can never be the minimiser (exact)
     # Risk field values above this (metres) are reported as this value, which bounds the search
     # (faster far from obstacles). Must exceed every threshold used on α (planning gamma; the
     # mask, where exp(-beta2 * cap) is ~0). 0 or less = no cap (exact everywhere, +inf on empty maps).
     alpha_cap: float = 0.0
-    chunk_points: int = 32768  # risk field: grid points evaluated per batch (memory bound)
     # Observed space (2-D projection over body heights): a column is free when none of its
     # layers is occupied and at least this fraction of them has been observed free.
     column_free_fraction: float = 0.5

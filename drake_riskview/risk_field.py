@@ -1,16 +1,14 @@
 """The AV@R risk field α(q) = min_i AV@R_ε(d(q, x_i)) on a grid, exact, with a KD-tree bound.
 
-Exact search (never the |Q|·N brute force): splat i is lifted to the 4-D point
-(μ_i, k (S − s_i)) with s_i its largest std and S = max_i s_i; a grid point q is lifted to (q, 0).
-The lifted Euclidean distance D_i = sqrt(a_i² + b_i²) (a_i = ‖μ_i − q‖, b_i = k(S − s_i)) obeys
-D_i ≤ a_i + b_i ≤ AV@R_i(q) + kS (also for the anisotropic σ² = nᵀΣn ≤ s_i²). So after fetching
-the K lifted nearest neighbours, every other splat has AV@R ≥ D_K − kS; when the best exact value
-among the K is ≤ that bound the point is done, otherwise K grows (×4) for the remaining points.
-This ranks splats by distance *and* spread together, so on dense walls with mixed σ a handful of
-neighbours settles almost every point. Before that, splats that can never be the minimiser
-(‖μ_i − μ_j‖ ≤ k(σ_j − σ_i) for some neighbour j, see `dominated`) are dropped exactly; on
-dense walls this removes about two thirds of them. Final values are recomputed from the
-minimiser's mean, so they are bit-identical however the minimiser was found.
+Exact search (never the |Q|·N brute force), compiled with numba: splats and query points are
+sorted into the cubes of one bucket grid (``RiskConfig.bucket_size``). The points of one bucket
+(a block) scan the splat buckets ring by ring around it, nearest first. A bucket b at box
+distance g from a point bounds all its splats by AV@R ≥ g − k σmax_b, so it is skipped when that
+cannot beat the point's best value, and ring r (at least (r − 1)·size away) stops the scan once
+(r − 1)·size − k S reaches the block's worst value (S = max σ). Before that, splats that can
+never be the minimiser (‖μ_i − μ_j‖ ≤ k(σ_j − σ_i) for some j, see `dominated`) are dropped
+exactly; on dense walls this removes about two thirds of them. Every value is computed by one
+formula from the minimiser's mean, so a local update reproduces a full recomputation bit for bit.
 An optional cap (RiskConfig.alpha_cap > 0) clamps α from above and bounds the search radius.
 
 Values are metres; low = risky. Where no splat counts (empty map) α = +inf: "no known obstacle",
@@ -24,13 +22,13 @@ Aerial mode keeps the full 3-D grid.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
+import math
+from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
-from drake_riskview.avar import avar_point_splats, covariance_np, directional_sigma, k_factor
+from drake_riskview.avar import avar_point_splats, covariance_np, k_factor
 from drake_riskview.config import RiskConfig
 from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
@@ -68,41 +66,231 @@ def alpha_cap(cfg: RiskConfig) -> float:
     return float(cfg.alpha_cap) if cfg.alpha_cap > 0 else np.inf
 
 
+# ------------------------------------------------------------------------------------------------
+# Bucket grid and compiled kernels
+# ------------------------------------------------------------------------------------------------
+# A bucket grid over a box may hold at most this many buckets per item bucketed (splats plus
+# query points); a larger box gets larger buckets, so memory stays linear in the input.
+_MAX_BUCKETS_PER_ITEM = 8
+
+
+@dataclass
+class _Buckets:
+    """Items (splats or points) sorted into the cubes of a regular grid: cube b holds the items
+    order[start[b]:start[b + 1]] (indices into the unsorted input). lower [3] m, size m, dims [3]."""
+
+    lower: np.ndarray
+    size: float
+    dims: np.ndarray
+    order: np.ndarray
+    start: np.ndarray
+
+
+def _bucket_frame(boxes: list[np.ndarray], size: float, items: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """(lower [3] m, bucket size m, dims [3]) of a grid covering the union of the point sets in
+    `boxes` (each [m, 3] metres), with cubes of `size` metres or larger (memory bound)."""
+    lo = np.min([b.min(axis=0) for b in boxes if len(b)], axis=0)
+    hi = np.max([b.max(axis=0) for b in boxes if len(b)], axis=0)
+    ext = np.maximum(hi - lo, 0.0)
+    limit = _MAX_BUCKETS_PER_ITEM * max(items, 1)
+    size = max(float(size), float(np.prod(ext + size)) ** (1.0 / 3.0) / limit ** (1.0 / 3.0))
+    dims = np.floor(ext / size).astype(np.int64) + 1
+    return lo, size, dims
+
+
+def _bucketize(p: np.ndarray, lower: np.ndarray, size: float, dims: np.ndarray) -> _Buckets:
+    """Sort points p [m, 3] metres into the bucket grid (lower, size, dims)."""
+    ijk = np.clip(np.floor((p - lower) / size).astype(np.int64), 0, dims - 1)
+    ids = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(ids, kind="stable")
+    counts = np.bincount(ids, minlength=int(np.prod(dims)))
+    start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return _Buckets(lower, size, dims, order, start)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pair_avar(q0, q1, q2, mu, ksig, cov6, j, k, aniso):
+    """AV@R of the distance from q to splat j: ‖μ_j − q‖ − k σ_j, σ_j = sqrt(nᵀΣ_j n) when
+    anisotropic (the largest std, ksig/k, where q = μ_j), metres."""
+    v0 = mu[j, 0] - q0
+    v1 = mu[j, 1] - q1
+    v2 = mu[j, 2] - q2
+    d2 = v0 * v0 + v1 * v1 + v2 * v2
+    d = math.sqrt(d2)
+    if not aniso:
+        return d - ksig[j]
+    if d2 == 0.0:
+        return -ksig[j]
+    c = cov6[j]
+    quad = (c[0] * v0 * v0 + c[1] * v1 * v1 + c[2] * v2 * v2
+            + 2.0 * (c[3] * v0 * v1 + c[4] * v0 * v2 + c[5] * v1 * v2))
+    return d - k * math.sqrt(quad / d2)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scan_bucket(b, dx, dy, dz, pts, best, worst, mu, ksig, cov6, k, aniso, s_start, bucket_ks,
+                 box_lo, size):
+    """Lower every best[i] (the block's points pts [m, 3]) with the splats of bucket b, offset
+    (dx, dy, dz) buckets from the block's own; skipped when its box bound cannot beat them."""
+    s0 = s_start[b]
+    s1 = s_start[b + 1]
+    if s0 == s1:
+        return
+    ks = bucket_ks[b]
+    gx = max(abs(dx) - 1, 0) * size
+    gy = max(abs(dy) - 1, 0) * size
+    gz = max(abs(dz) - 1, 0) * size
+    if math.sqrt(gx * gx + gy * gy + gz * gz) - ks >= worst:
+        return
+    for i in range(pts.shape[0]):
+        ex = max(box_lo[0] - pts[i, 0], pts[i, 0] - box_lo[0] - size, 0.0)
+        ey = max(box_lo[1] - pts[i, 1], pts[i, 1] - box_lo[1] - size, 0.0)
+        ez = max(box_lo[2] - pts[i, 2], pts[i, 2] - box_lo[2] - size, 0.0)
+        if math.sqrt(ex * ex + ey * ey + ez * ez) - ks >= best[i]:
+            continue
+        bi = best[i]
+        for j in range(s0, s1):
+            bi = min(bi, _pair_avar(pts[i, 0], pts[i, 1], pts[i, 2], mu, ksig, cov6, j, k, aniso))
+        best[i] = bi
+
+
+@numba.njit(cache=True, parallel=True)
+def _min_avar_kernel(pts_sorted, p_start, blocks, mu, ksig, cov6, k, aniso, s_start, bucket_ks,
+                     lower, size, dims, kS, cap):
+    """α for the bucket-sorted points: for each non-empty point bucket (a block), scan the splat
+    buckets ring by ring around it (Chebyshev rings, nearest first); ring r lies at least
+    (r − 1)·size away, so once (r − 1)·size − kS ≥ the block's worst α no farther splat can
+    lower any of them. Returns [M] metres in the sorted order."""
+    out = np.empty(pts_sorted.shape[0])
+    n1 = dims[1]
+    n2 = dims[2]
+    for t in numba.prange(blocks.shape[0]):
+        b = blocks[t]
+        a0 = p_start[b]
+        a1 = p_start[b + 1]
+        pts = pts_sorted[a0:a1]
+        bx = b // (n1 * n2)
+        by = (b // n2) % n1
+        bz = b % n2
+        best = np.full(a1 - a0, cap)
+        worst = cap
+        rmax = max(bx, dims[0] - 1 - bx, by, n1 - 1 - by, bz, n2 - 1 - bz)
+        box_lo = np.empty(3)
+        for r in range(rmax + 1):
+            if (r - 1) * size - kS >= worst:
+                break
+            for dx in range(-r, r + 1):
+                x = bx + dx
+                if x < 0 or x >= dims[0]:
+                    continue
+                for dy in range(-r, r + 1):
+                    y = by + dy
+                    if y < 0 or y >= n1:
+                        continue
+                    side = abs(dx) == r or abs(dy) == r
+                    dz = -r
+                    while dz <= r:
+                        z = bz + dz
+                        if 0 <= z < n2:
+                            box_lo[0] = lower[0] + x * size
+                            box_lo[1] = lower[1] + y * size
+                            box_lo[2] = lower[2] + z * size
+                            _scan_bucket((x * n1 + y) * n2 + z, dx, dy, dz, pts, best, worst, mu,
+                                         ksig, cov6, k, aniso, s_start, bucket_ks, box_lo, size)
+                        # inside the ring's x-y square only its top and bottom layers are new
+                        dz += 1 if side or r == 0 else 2 * r
+            worst = best.max()
+        out[a0:a1] = best
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _dominated_kernel(mu, slo, shi, ids, bid, s_start, dims, size, k, slo_max):
+    """Dominance test for bucket-sorted splats (see `dominated`): j dominates i when
+    ‖μ_i − μ_j‖ < k (σlo_j − σhi_i), or equals it with a positive distance or a lower original
+    index `ids` (exact duplicates keep one). Only buckets within k (σlo_max − σhi_i) are tried."""
+    n = mu.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    n1 = dims[1]
+    n2 = dims[2]
+    for i in numba.prange(n):
+        radius = k * (slo_max - shi[i])
+        if radius < 0.0:
+            continue
+        r = math.ceil(radius / size)
+        b = bid[i]
+        bx = b // (n1 * n2)
+        by = (b // n2) % n1
+        bz = b % n2
+        hit = False
+        for x in range(max(bx - r, 0), min(bx + r, dims[0] - 1) + 1):
+            for y in range(max(by - r, 0), min(by + r, n1 - 1) + 1):
+                for z in range(max(bz - r, 0), min(bz + r, n2 - 1) + 1):
+                    c = (x * n1 + y) * n2 + z
+                    for j in range(s_start[c], s_start[c + 1]):
+                        if j == i:
+                            continue
+                        v0 = mu[i, 0] - mu[j, 0]
+                        v1 = mu[i, 1] - mu[j, 1]
+                        v2 = mu[i, 2] - mu[j, 2]
+                        d = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                        margin = k * (slo[j] - shi[i])
+                        if d < margin or (d == margin and (d > 0.0 or ids[j] < ids[i])):
+                            hit = True
+                            break
+                    if hit:
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        out[i] = hit
+    return out
+
+
 def dominated(means: np.ndarray, sigma_lo: np.ndarray, sigma_hi: np.ndarray, k: float,
-              neighbours: int) -> np.ndarray:
+              bucket_size: float) -> np.ndarray:
     """Splats that can never be the minimiser anywhere, [N] bool (exact, never a false positive).
 
     Splat i is dominated by j when ‖μ_i − μ_j‖ ≤ k (σlo_j − σhi_i): then by the triangle inequality
     ‖q − μ_j‖ − kσ_j ≤ ‖q − μ_i‖ − kσ_i for every q (σlo/σhi bound the directional σ; both equal
-    the isotropic σ). Only the `neighbours` nearest splats are tried as dominators; exact
-    duplicates keep the lowest index. Dropping them leaves α unchanged and shrinks the search.
+    the isotropic σ). Every j within that radius is tried (buckets of `bucket_size` metres);
+    exact duplicates keep the lowest index. Dropping them leaves α unchanged and shrinks the search.
+    means [N, 3] m, sigma_lo / sigma_hi [N] m.
     """
     n = len(means)
-    K = min(int(neighbours) + 1, n)
-    tree = cKDTree(means)
-    d, j = tree.query(means, k=K, workers=-1)  # includes i itself, which never dominates i
-    i = np.arange(n)[:, None]
-    margin = k * (sigma_lo[j] - sigma_hi[:, None])
-    strict = d < margin
-    tie = (d == margin) & ((d > 0) | (j < i))
-    return np.any(strict | tie, axis=1)
+    if n < 2:
+        return np.zeros(n, dtype=bool)
+    lower, size, dims = _bucket_frame([means], bucket_size, n)
+    bk = _bucketize(means, lower, size, dims)
+    o = bk.order
+    bid = np.repeat(np.arange(len(bk.start) - 1), np.diff(bk.start))
+    hit = _dominated_kernel(np.ascontiguousarray(means[o]), sigma_lo[o], sigma_hi[o], o, bid, bk.start,
+                            dims, size, float(k), float(sigma_lo.max()))
+    out = np.zeros(n, dtype=bool)
+    out[o] = hit
+    return out
 
 
 class SplatSet:
-    """The splats that count as obstacles, with the lifted KD-tree used by the exact search.
+    """The splats that count as obstacles, ready for the exact search.
 
     Built from raw arrays: means [N, 3] m, scales [N, 1|3] m (activated std, not log), opacities
     [N] in [0, 1], quats [N, 4] (w, x, y, z) or None. Splats with opacity < cfg.min_opacity (and
-    in ground mode those below cfg.ground_ignore_below) are dropped.
+    in ground mode those below cfg.ground_ignore_below) are dropped, then (cfg.prune_dominated)
+    those that can never be the minimiser.
     """
 
     def __init__(self, means, scales, opacities, quats, cfg: RiskConfig, *, ground: bool):
         means, scales, opacities, quats = _check_splats(means, scales, opacities, quats)
+        if not cfg.bucket_size > 0:
+            raise ConfigError(f"risk.bucket_size must be > 0 metres, got {cfg.bucket_size}")
         keep = opacities >= cfg.min_opacity
         if ground:
             keep &= means[:, 2] >= cfg.ground_ignore_below
         self.k = k_factor(cfg.epsilon)
         self.anisotropic = bool(cfg.anisotropic)
+        self.bucket_size = float(cfg.bucket_size)
         self.means = means[keep]
         scales = scales[keep]
         self.sigma = scales.max(axis=1)  # [n] largest std: the isotropic σ and the aniso bound
@@ -110,107 +298,52 @@ class SplatSet:
         if self.anisotropic:
             self.cov = covariance_np(scales, None if quats is None else quats[keep])
         self.n_kept = len(self.means)
-        if len(self.means) > 1 and cfg.dominance_neighbours > 0:
+        if len(self.means) > 1 and cfg.prune_dominated:
             smin = scales.min(axis=1) if self.anisotropic else self.sigma
-            live = ~dominated(self.means, smin, self.sigma, self.k, cfg.dominance_neighbours)
+            # Dominators lie within k·S: buckets of half that keep the candidate set small.
+            S = float(self.sigma.max())
+            live = ~dominated(self.means, smin, self.sigma, self.k, self.k * S / 2 if S > 0 else self.bucket_size)
             self.means, self.sigma = self.means[live], self.sigma[live]
             if self.cov is not None:
                 self.cov = self.cov[live]
         self.S = float(self.sigma.max()) if len(self.sigma) else 0.0
-        self.tree = None
-        self.lift_b = self.k * (self.S - self.sigma)  # [n] 4th lifted coordinate, metres
-        self._exact_below2 = 1e-6  # m²: pairs closer than 1 mm are recomputed from the means
-        if len(self.means):
-            lifted = np.concatenate([self.means, self.lift_b[:, None]], axis=1)
-            self.tree = cKDTree(lifted)
 
     def __len__(self) -> int:
         return len(self.means)
 
-    def avar_from_lifted(self, p: np.ndarray, idx: np.ndarray, D: np.ndarray) -> np.ndarray:
-        """As `avar_pairs`, reusing the lifted distances D [m, K] of the KD query (isotropic):
-        a² = D² − b², exact to ~1e-12 m except for a ≈ 0, where the pairs are recomputed."""
-        if self.anisotropic:
-            return self.avar_pairs(p, idx)
-        b = self.lift_b[idx]
-        a2 = D * D - b * b
-        out = np.sqrt(np.maximum(a2, 0.0)) - self.k * self.sigma[idx]
-        close = a2 < self._exact_below2
-        if np.any(close):
-            out[close] = self.avar_pairs(p, idx, mask=close)
-        return out
-
-    def avar_pairs(self, p: np.ndarray, idx: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-        """Exact AV@R for points p [m, 3] against splats idx [m, K], -> [m, K] metres."""
-        if mask is not None:  # only the pairs where mask [m, K] is set -> [count]
-            rows = np.nonzero(mask)[0]
-            mu, idx, p = self.means[idx[mask]], idx[mask], p[rows]
-            v = mu - p
-            a = np.sqrt(np.einsum("mi,mi->m", v, v))
-            if not self.anisotropic:
-                return a - self.k * self.sigma[idx]
-            return a - self.k * directional_sigma(p, mu, self.cov[idx])
-        mu = self.means[idx]
-        a = np.sqrt(np.einsum("mki,mki->mk", mu - p[:, None, :], mu - p[:, None, :]))
-        if not self.anisotropic:
-            return a - self.k * self.sigma[idx]
-        return a - self.k * directional_sigma(p[:, None, :], mu, self.cov[idx])
+    def cov6(self) -> np.ndarray:
+        """Σ as [n, 6] (xx, yy, zz, xy, xz, yz) m², or [n, 6] zeros when isotropic."""
+        if self.cov is None:
+            return np.zeros((len(self.means), 6))
+        c = self.cov
+        return np.stack([c[:, 0, 0], c[:, 1, 1], c[:, 2, 2], c[:, 0, 1], c[:, 0, 2], c[:, 1, 2]], axis=1)
 
 
-def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, knn_start: int = 12, chunk: int = 32768,
-             cap: float = np.inf, workers: int = -1) -> np.ndarray:
+def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf) -> np.ndarray:
     """α at points p_WQ [M, 3] metres: the exact min over `splats` of AV@R, clamped to `cap`
     metres (default +inf: no clamp; +inf also where there are no splats), [M] metres. A finite
     cap bounds the search radius, which makes points far from every splat cheap. See the module
-    docstring for the bound."""
+    docstring for the search."""
     p_WQ = np.asarray(p_WQ, dtype=float)
     M, n = len(p_WQ), len(splats)
-    best = np.full(M, np.inf)
-    arg = np.full(M, -1, dtype=np.int64)
     if n == 0 or M == 0:
-        return np.minimum(best, cap)
-    kS = splats.k * splats.S
-    ub = cap + kS if np.isfinite(cap) else np.inf  # lifted radius beyond which α ≥ cap
-    todo = np.arange(M)
-    K = max(1, min(int(knn_start), n))
-    threads = (os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
-
-    def run(sel, K):
-        q = p_WQ[sel]
-        D, I = splats.tree.query(np.concatenate([q, np.zeros((len(q), 1))], axis=1), k=K,
-                                 distance_upper_bound=ub, workers=1)
-        if K == 1:
-            D, I = D[:, None], I[:, None]
-        missing = I >= n  # beyond the cap radius
-        w = splats.avar_from_lifted(q, np.where(missing, 0, I), np.where(missing, 0.0, D))
-        w[missing] = np.inf
-        j = w.argmin(axis=1)
-        rows = np.arange(len(q))
-        b = w[rows, j]
-        if K >= n:
-            done = np.ones(len(q), dtype=bool)
-        else:
-            done = b <= D[:, -1] - kS  # D = inf (fewer than K within ub): all candidates seen
-        ok = done & np.isfinite(b)
-        best[sel[ok]] = b[ok]
-        arg[sel[ok]] = I[rows[ok], j[ok]]
-        return sel[~done]
-
-    # Chunks run in threads (the KD query and most numpy kernels release the GIL).
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        while todo.size:
-            step = max(1, min(int(chunk) * 16 // K, -(-todo.size // (4 * threads))))
-            parts = [todo[s : s + step] for s in range(0, todo.size, step)]
-            left = list(pool.map(lambda sel, K=K: run(sel, K), parts))
-            todo = np.concatenate(left) if left else np.zeros(0, dtype=int)
-            K = min(4 * K, n)
-    # Final values straight from the minimisers' means (not the lifted distances), so that they do
-    # not depend on the lifting (S) and a local update reproduces a full recomputation bit for bit.
-    found = np.nonzero(arg >= 0)[0]
-    for s in range(0, len(found), int(chunk)):
-        f = found[s : s + chunk]
-        best[f] = splats.avar_pairs(p_WQ[f], arg[f, None])[:, 0]
-    return np.minimum(best, cap)
+        return np.full(M, min(np.inf, cap))
+    lower, size, dims = _bucket_frame([p_WQ, splats.means], splats.bucket_size, M + n)
+    sb = _bucketize(splats.means, lower, size, dims)
+    pb = _bucketize(p_WQ, lower, size, dims)
+    o = sb.order
+    ksig = splats.k * splats.sigma[o]
+    bucket_ks = np.zeros(len(sb.start) - 1)
+    nonempty = np.nonzero(np.diff(sb.start))[0]
+    bucket_ks[nonempty] = np.maximum.reduceat(ksig, sb.start[nonempty])
+    blocks = np.nonzero(np.diff(pb.start))[0]
+    vals = _min_avar_kernel(np.ascontiguousarray(p_WQ[pb.order]), pb.start, blocks,
+                            np.ascontiguousarray(splats.means[o]), ksig,
+                            np.ascontiguousarray(splats.cov6()[o]), float(splats.k), splats.anisotropic,
+                            sb.start, bucket_ks, lower, size, dims, float(splats.k * splats.S), float(cap))
+    out = np.empty(M)
+    out[pb.order] = vals
+    return out
 
 
 def alpha_bruteforce(p_WQ: np.ndarray, means, scales, opacities, cfg: RiskConfig, *, quats=None,
@@ -262,9 +395,8 @@ class RiskField:
         if cfg.mode not in ("ground", "aerial"):
             raise InputError(f"RiskConfig.mode is {cfg.mode!r}; use 'ground' or 'aerial'")
         k_factor(cfg.epsilon)  # validates epsilon
-        if cfg.knn_start < 1 or cfg.chunk_points < 1 or cfg.dominance_neighbours < 0:
-            raise ConfigError("risk.knn_start and risk.chunk_points must be >= 1 and "
-                              "risk.dominance_neighbours >= 0")
+        if not cfg.bucket_size > 0:
+            raise ConfigError(f"risk.bucket_size must be > 0 metres, got {cfg.bucket_size}")
         if not (np.isfinite(cfg.min_opacity) and np.isfinite(cfg.ground_ignore_below)):
             raise ConfigError("risk.min_opacity and risk.ground_ignore_below must be finite")
         self.cfg = cfg
@@ -300,8 +432,7 @@ class RiskField:
         """Full recomputation from the map (means [N,3] m, scales [N,1|3] m, opacities [N],
         quats [N,4] or None). Returns `values`."""
         self.splats = self._set_splats(means, scales, opacities, quats)
-        self.alpha3 = min_avar(self._points, self.splats, knn_start=self.cfg.knn_start,
-                               chunk=self.cfg.chunk_points, cap=alpha_cap(self.cfg)).reshape(self.grid3.shape)
+        self.alpha3 = min_avar(self._points, self.splats, cap=alpha_cap(self.cfg)).reshape(self.grid3.shape)
         return self.values
 
     def update_region(self, lower, upper, means, scales, opacities, quats=None) -> int:
@@ -326,8 +457,7 @@ class RiskField:
         redo = np.nonzero(dist_box - kS <= flat_alpha)[0]
         self.splats = new
         flat_alpha = flat_alpha.copy()
-        flat_alpha[redo] = min_avar(self._points[redo], new, knn_start=self.cfg.knn_start,
-                                    chunk=self.cfg.chunk_points, cap=alpha_cap(self.cfg))
+        flat_alpha[redo] = min_avar(self._points[redo], new, cap=alpha_cap(self.cfg))
         self.alpha3 = flat_alpha.reshape(self.grid3.shape)
         return int(redo.size)
 

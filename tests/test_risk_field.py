@@ -1,4 +1,4 @@
-"""Risk field: the KD-bounded exact search equals a brute-force min over all splats."""
+"""Risk field: the bucketed exact search equals a brute-force min over all splats."""
 
 import dataclasses
 
@@ -44,7 +44,7 @@ def test_fast_field_equals_bruteforce(mode, anisotropic, seed):
     rng = np.random.default_rng(seed)
     means, scales, opac, quats = random_map(rng, 1500, clustered=seed == 0)
     cfg = RiskConfig(mode=mode, anisotropic=anisotropic, epsilon=[0.05, 0.1][seed], grid_spacing=0.2,
-                     knn_start=2)  # a tiny start K exercises the growing-K refinement
+                     bucket_size=[0.3, 0.13][seed])  # buckets smaller than the grid spacing too
     if mode == "aerial":
         grid = GridSpec.from_bounds([-0.2, -0.2, 0.0], [4.2, 3.2, 1.5], 0.2)
         rf = RiskField(grid, cfg)
@@ -121,16 +121,17 @@ def test_local_update_equals_full_recompute(anisotropic):
     assert np.array_equal(rf.alpha3, full.alpha3)
 
 
-def test_min_avar_growing_k_is_exact_on_adversarial_sigmas():
-    """One huge splat far away beats many small near ones: the bound must not stop early."""
+@pytest.mark.parametrize("bucket_size", [0.05, 0.3, 2.0])
+def test_min_avar_is_exact_on_adversarial_sigmas(bucket_size):
+    """One huge splat far away beats many small near ones: the ring bound must not stop early."""
     rng = np.random.default_rng(5)
     near = rng.normal([0, 0, 0], 0.05, size=(500, 3)) + [1.0, 0, 0]
     means = np.concatenate([near, [[1.6, 0.0, 0.0]]])
     scales = np.concatenate([np.full((500, 1), 0.01), [[0.5]]])
-    cfg = RiskConfig(mode="aerial", knn_start=1)
+    cfg = RiskConfig(mode="aerial", bucket_size=bucket_size)
     sp = SplatSet(means, scales, np.ones(len(means)), None, cfg, ground=False)
     pts = rng.uniform(-1, 3, size=(400, 3))
-    got = min_avar(pts, sp, knn_start=1)
+    got = min_avar(pts, sp)
     ref = avar_point_splats(pts, means, scales, cfg.epsilon).min(axis=1)
     assert np.abs(got - ref).max() < 1e-9
 
@@ -153,7 +154,7 @@ def test_dominance_pruning_is_exact_and_prunes():
     cfg = RiskConfig(mode="aerial", min_opacity=0.0)
     sp = SplatSet(means, scales, opac, None, cfg, ground=False)
     assert len(sp) < 0.8 * sp.n_kept  # dense walls: many splats can never be the minimiser
-    off = SplatSet(means, scales, opac, None, dataclasses.replace(cfg, dominance_neighbours=0), ground=False)
+    off = SplatSet(means, scales, opac, None, dataclasses.replace(cfg, prune_dominated=False), ground=False)
     assert len(off) == len(means)
     pts = rng.uniform([-0.5, -0.5, -0.2], [4.5, 3.5, 1.7], size=(3000, 3))
     pts[:50] = means[:50]  # on the splats themselves
@@ -173,3 +174,25 @@ def test_cap_clamps_exactly():
                                       dataclasses.replace(cfg, alpha_cap=0.0)), 0.3)
     assert np.abs(rf.alpha3.reshape(-1) - ref).max() < 1e-9
     assert (ref == 0.3).mean() > 0.2
+
+
+@pytest.mark.parametrize("anisotropic", [False, True])
+def test_dominated_equals_all_pairs_reference(anisotropic):
+    """The bucketed dominance test finds exactly the splats an all-pairs check finds."""
+    from drake_riskview.avar import k_factor
+    from drake_riskview.risk_field import dominated
+
+    rng = np.random.default_rng(13)
+    means, scales, _, _ = random_map(rng, 800)
+    means = np.concatenate([means, means[:5], means[5:8]])  # exact duplicates
+    scales = np.concatenate([scales, scales[:5], scales[5:8] * 1.5])  # ... equal and larger σ
+    hi = scales.max(axis=1)
+    lo = scales.min(axis=1) if anisotropic else hi
+    k = k_factor(0.05)
+    d = np.linalg.norm(means[:, None] - means[None], axis=-1)
+    margin = k * (lo[None, :] - hi[:, None])  # [i, j]
+    i, j = np.indices(d.shape)
+    ref = np.any(((d < margin) | ((d == margin) & ((d > 0) | (j < i)))) & (i != j), axis=1)
+    for size in (0.02, 0.1, 1.0):
+        assert np.array_equal(dominated(means, lo, hi, k, size), ref)
+    assert 0 < ref.sum() < len(means)
