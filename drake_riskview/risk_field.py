@@ -23,6 +23,8 @@ Aerial mode keeps the full 3-D grid.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -154,17 +156,17 @@ def _scan_bucket(b, dx, dy, dz, pts, best, worst, mu, ksig, cov6, k, aniso, s_st
         best[i] = bi
 
 
-@numba.njit(cache=True, parallel=True)
-def _min_avar_kernel(pts_sorted, p_start, blocks, mu, ksig, cov6, k, aniso, s_start, bucket_ks,
+@numba.njit(cache=True, nogil=True)
+def _min_avar_kernel(out, pts_sorted, p_start, blocks, mu, ksig, cov6, k, aniso, s_start, bucket_ks,
                      lower, size, dims, kS, cap):
-    """α for the bucket-sorted points: for each non-empty point bucket (a block), scan the splat
-    buckets ring by ring around it (Chebyshev rings, nearest first); ring r lies at least
-    (r − 1)·size away, so once (r − 1)·size − kS ≥ the block's worst α no farther splat can
-    lower any of them. Returns [M] metres in the sorted order."""
-    out = np.empty(pts_sorted.shape[0])
+    """α for the bucket-sorted points of the given blocks (non-empty point buckets), written to
+    out [M] (sorted order): each block scans the splat buckets ring by ring around it (Chebyshev
+    rings, nearest first); ring r lies at least (r − 1)·size away, so once (r − 1)·size − kS ≥
+    the block's worst α no farther splat can lower any of them. Releases the GIL: disjoint block
+    sets run in parallel threads."""
     n1 = dims[1]
     n2 = dims[2]
-    for t in numba.prange(blocks.shape[0]):
+    for t in range(blocks.shape[0]):
         b = blocks[t]
         a0 = p_start[b]
         a1 = p_start[b + 1]
@@ -201,19 +203,17 @@ def _min_avar_kernel(pts_sorted, p_start, blocks, mu, ksig, cov6, k, aniso, s_st
                         dz += 1 if side or r == 0 else 2 * r
             worst = best.max()
         out[a0:a1] = best
-    return out
 
 
-@numba.njit(cache=True, parallel=True)
-def _dominated_kernel(mu, slo, shi, ids, bid, s_start, dims, size, k, slo_max):
-    """Dominance test for bucket-sorted splats (see `dominated`): j dominates i when
-    ‖μ_i − μ_j‖ < k (σlo_j − σhi_i), or equals it with a positive distance or a lower original
-    index `ids` (exact duplicates keep one). Only buckets within k (σlo_max − σhi_i) are tried."""
-    n = mu.shape[0]
-    out = np.zeros(n, dtype=np.bool_)
+@numba.njit(cache=True, nogil=True)
+def _dominated_kernel(out, i0, i1, mu, slo, shi, ids, bid, s_start, dims, size, k, slo_max):
+    """Dominance test for the bucket-sorted splats i0 <= i < i1 (see `dominated`), written to
+    out [n] bool: j dominates i when ‖μ_i − μ_j‖ < k (σlo_j − σhi_i), or equals it with a
+    positive distance or a lower original index `ids` (exact duplicates keep one). Only buckets
+    within k (σlo_max − σhi_i) are tried. Releases the GIL: disjoint ranges run in parallel."""
     n1 = dims[1]
     n2 = dims[2]
-    for i in numba.prange(n):
+    for i in range(i0, i1):
         radius = k * (slo_max - shi[i])
         if radius < 0.0:
             continue
@@ -245,11 +245,26 @@ def _dominated_kernel(mu, slo, shi, ids, bid, s_start, dims, size, k, slo_max):
             if hit:
                 break
         out[i] = hit
-    return out
+
+
+def _run_threaded(fn, items: list) -> None:
+    """fn(item) for every item, one thread each (the compiled kernels release the GIL; numba's
+    own parallel layers are avoided because their OpenMP threads slow torch down afterwards)."""
+    if len(items) == 1:
+        fn(items[0])
+        return
+    with ThreadPoolExecutor(max_workers=len(items)) as pool:
+        list(pool.map(fn, items))
+
+
+def _thread_count(workers: int, n: int) -> int:
+    """Threads for n work items: `workers`, or one per CPU when <= 0; at least 1, at most n."""
+    t = int(workers) if workers > 0 else (os.cpu_count() or 1)
+    return max(1, min(t, n))
 
 
 def dominated(means: np.ndarray, sigma_lo: np.ndarray, sigma_hi: np.ndarray, k: float,
-              bucket_size: float) -> np.ndarray:
+              bucket_size: float, *, workers: int = 0) -> np.ndarray:
     """Splats that can never be the minimiser anywhere, [N] bool (exact, never a false positive).
 
     Splat i is dominated by j when ‖μ_i − μ_j‖ ≤ k (σlo_j − σhi_i): then by the triangle inequality
@@ -265,8 +280,12 @@ def dominated(means: np.ndarray, sigma_lo: np.ndarray, sigma_hi: np.ndarray, k: 
     bk = _bucketize(means, lower, size, dims)
     o = bk.order
     bid = np.repeat(np.arange(len(bk.start) - 1), np.diff(bk.start))
-    hit = _dominated_kernel(np.ascontiguousarray(means[o]), sigma_lo[o], sigma_hi[o], o, bid, bk.start,
-                            dims, size, float(k), float(sigma_lo.max()))
+    hit = np.zeros(n, dtype=bool)
+    mu = np.ascontiguousarray(means[o])
+    lo_o, hi_o, slo_max = sigma_lo[o], sigma_hi[o], float(sigma_lo.max())
+    cuts = np.linspace(0, n, _thread_count(workers, n) + 1).astype(np.int64)
+    _run_threaded(lambda c: _dominated_kernel(hit, cuts[c], cuts[c + 1], mu, lo_o, hi_o, o, bid, bk.start,
+                                              dims, size, float(k), slo_max), list(range(len(cuts) - 1)))
     out = np.zeros(n, dtype=bool)
     out[o] = hit
     return out
@@ -319,11 +338,11 @@ class SplatSet:
         return np.stack([c[:, 0, 0], c[:, 1, 1], c[:, 2, 2], c[:, 0, 1], c[:, 0, 2], c[:, 1, 2]], axis=1)
 
 
-def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf) -> np.ndarray:
+def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf, workers: int = 0) -> np.ndarray:
     """α at points p_WQ [M, 3] metres: the exact min over `splats` of AV@R, clamped to `cap`
     metres (default +inf: no clamp; +inf also where there are no splats), [M] metres. A finite
-    cap bounds the search radius, which makes points far from every splat cheap. See the module
-    docstring for the search."""
+    cap bounds the search radius, which makes points far from every splat cheap. `workers`
+    threads (<= 0: one per CPU). See the module docstring for the search."""
     p_WQ = np.asarray(p_WQ, dtype=float)
     M, n = len(p_WQ), len(splats)
     if n == 0 or M == 0:
@@ -337,10 +356,16 @@ def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf) -> np.n
     nonempty = np.nonzero(np.diff(sb.start))[0]
     bucket_ks[nonempty] = np.maximum.reduceat(ksig, sb.start[nonempty])
     blocks = np.nonzero(np.diff(pb.start))[0]
-    vals = _min_avar_kernel(np.ascontiguousarray(p_WQ[pb.order]), pb.start, blocks,
-                            np.ascontiguousarray(splats.means[o]), ksig,
-                            np.ascontiguousarray(splats.cov6()[o]), float(splats.k), splats.anisotropic,
-                            sb.start, bucket_ks, lower, size, dims, float(splats.k * splats.S), float(cap))
+    vals = np.empty(M)
+    pts = np.ascontiguousarray(p_WQ[pb.order])
+    mu, cov6 = np.ascontiguousarray(splats.means[o]), np.ascontiguousarray(splats.cov6()[o])
+    kS = float(splats.k * splats.S)
+    t = _thread_count(workers, len(blocks))
+    # Interleaved block sets: neighbouring blocks cost about the same, so the threads balance.
+    _run_threaded(lambda part: _min_avar_kernel(vals, pts, pb.start, part, mu, ksig, cov6, float(splats.k),
+                                                splats.anisotropic, sb.start, bucket_ks, lower, size, dims,
+                                                kS, float(cap)),
+                  [np.ascontiguousarray(blocks[i::t]) for i in range(t)])
     out = np.empty(M)
     out[pb.order] = vals
     return out
