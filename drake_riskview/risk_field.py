@@ -344,6 +344,9 @@ def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf, workers
     cap bounds the search radius, which makes points far from every splat cheap. `workers`
     threads (<= 0: one per CPU). See the module docstring for the search."""
     p_WQ = np.asarray(p_WQ, dtype=float)
+    if p_WQ.ndim != 2 or p_WQ.shape[1] != 3 or not np.all(np.isfinite(p_WQ)):
+        raise InputError(f"query points must be finite [M, 3] metres, got shape {p_WQ.shape}"
+                         + ("" if p_WQ.ndim != 2 or np.all(np.isfinite(p_WQ)) else " with NaN/inf"))
     M, n = len(p_WQ), len(splats)
     if n == 0 or M == 0:
         return np.full(M, min(np.inf, cap))

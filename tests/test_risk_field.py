@@ -7,7 +7,7 @@ import pytest
 
 from drake_riskview.avar import avar_point_splats
 from drake_riskview.config import RiskConfig
-from drake_riskview.errors import InputError
+from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
 from drake_riskview.risk_field import RiskField, SplatSet, alpha_bruteforce, ground_grid, min_avar
 
@@ -90,6 +90,13 @@ def test_empty_map_is_inf_and_nan_is_rejected():
         RiskField(grid, dataclasses.replace(cfg, epsilon=1.0))
     with pytest.raises(InputError, match="body"):
         RiskField(grid, RiskConfig(mode="ground"))
+    sp = SplatSet(np.zeros((2, 3)), np.ones((2, 1)), np.ones(2), None, cfg, ground=False)
+    with pytest.raises(InputError, match="NaN"):
+        min_avar(np.array([[0.0, np.nan, 0.0]]), sp)
+    with pytest.raises(InputError, match=r"\[M, 3\]"):
+        min_avar(np.zeros((4, 2)), sp)
+    with pytest.raises(ConfigError, match="bucket_size"):
+        RiskField(grid, dataclasses.replace(cfg, bucket_size=0.0))
 
 
 @pytest.mark.parametrize("anisotropic", [False, True])
@@ -196,3 +203,14 @@ def test_dominated_equals_all_pairs_reference(anisotropic):
     for size in (0.02, 0.1, 1.0):
         assert np.array_equal(dominated(means, lo, hi, k, size), ref)
     assert 0 < ref.sum() < len(means)
+
+
+def test_far_query_points_stay_exact():
+    """Points hundreds of metres from the map make the bucket grid coarser (memory bound), not wrong."""
+    rng = np.random.default_rng(14)
+    means, scales, _, _ = random_map(rng, 600)
+    cfg = RiskConfig(mode="aerial", min_opacity=0.0)
+    sp = SplatSet(means, scales[:, :1], np.ones(len(means)), None, cfg, ground=False)
+    pts = np.concatenate([rng.uniform(-1, 5, size=(300, 3)), rng.uniform(-500, 500, size=(20, 3))])
+    ref = avar_point_splats(pts, means, scales[:, :1], cfg.epsilon).min(axis=1)
+    assert np.abs(min_avar(pts, sp) - ref).max() < 1e-9
