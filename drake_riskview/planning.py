@@ -210,9 +210,19 @@ def astar(passable: np.ndarray, start, goal, spacing: float, connectivity: int, 
       max_expansions: stop after this many expansions (0 = no limit).
     Returns (path [K, D] int indices or None, cost metres, expansions, hit_budget).
     """
+    passable = np.asarray(passable, dtype=bool)
     shape = passable.shape
     nd = len(shape)
     steps = neighbour_offsets(nd, connectivity)
+    for name, c in (("start", start), ("goal", goal)):
+        c = np.asarray(c).reshape(-1)
+        if c.shape != (nd,) or np.any(c < 0) or np.any(c >= np.array(shape)):
+            raise InputError(f"A* {name} {c.tolist()} is not a cell of the {shape} grid")
+    if multiplier is not None:
+        multiplier = np.asarray(multiplier, dtype=float)
+        if multiplier.shape != shape or not np.all(multiplier >= 1.0) or not np.all(np.isfinite(multiplier)):
+            raise InputError(f"A* multiplier must be finite, >= 1 (the heuristic stays admissible) and "
+                             f"of the grid's shape {shape}, got shape {multiplier.shape}")
     pshape = tuple(n + 2 for n in shape)
     inner = tuple(slice(1, -1) for _ in shape)
     free_p = np.zeros(pshape, dtype=np.uint8)

@@ -235,3 +235,15 @@ def test_bad_planning_config_names_the_field():
         plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], dataclasses.replace(CFG, connectivity=26))
     with pytest.raises(ConfigError, match="waypoint_spacing"):
         plan_segment(alpha, grid, [1.0, 1.0], [5.0, 1.0], dataclasses.replace(CFG, waypoint_spacing=0.0))
+
+
+def test_astar_rejects_cells_outside_the_grid_and_bad_multipliers():
+    free = np.ones((5, 4), dtype=bool)
+    with pytest.raises(InputError, match="goal"):
+        astar(free, (0, 0), (5, 0), 0.1, 8)
+    with pytest.raises(InputError, match="start"):
+        astar(free, (-1, 0), (1, 1), 0.1, 8)
+    with pytest.raises(InputError, match="multiplier"):
+        astar(free, (0, 0), (1, 1), 0.1, 8, multiplier=np.full((5, 4), 0.5))
+    with pytest.raises(InputError, match="connectivity"):
+        astar(free, (0, 0), (1, 1), 0.1, 6)
