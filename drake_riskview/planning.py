@@ -412,7 +412,8 @@ def plan_segment(
     if cfg.risk_penalty > 0:
         with np.errstate(divide="ignore"):
             mult = 1.0 + cfg.risk_penalty * cfg.gamma / np.maximum(a_r, 1e-12)
-        mult = np.where(np.isfinite(mult), mult, 1.0)  # unsafe cells are never entered anyway
+        # unsafe cells are never entered anyway; >= 1 keeps the heuristic admissible (gamma <= 0)
+        mult = np.maximum(np.where(np.isfinite(mult), mult, 1.0), 1.0)
     idx, cost, expansions, budget = astar(passable, s_loc, target, grid.spacing, cfg.connectivity,
                                           multiplier=mult, max_expansions=cfg.max_expansions)
     subgoal = grid.index_to_world(target + lo)
