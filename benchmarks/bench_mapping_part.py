@@ -2,7 +2,10 @@
 keyframe every `spacing` metres with the yaw swept ±`sweep` rad around the heading (a stand-in for
 the NBV look-around), then render held-out views at random free-space positions within 1 m of the
 path, yaw = nearest segment heading ± `heldout_yaw` rad, and score PSNR / SSIM / depth MAE at
-160x120.
+160x120 (over every pixel; PSNR also over the pixels some keyframe observed, `_observed_px`, and
+the mean observed fraction as a check of the protocol). Then run the global refinement
+(`SplatMapper.refine`, not part of the closed loop) and score again (`mapping_refined_*`, its
+time `mapping_refine_s`).
 
 `bench_mapping()` returns the keys mapping_psnr_db, mapping_depth_mae_m, mapping_s_per_keyframe
 (+ details); bench_splats.py imports it. Runs standalone too: scripts/bench.sh mapping_part.
@@ -19,6 +22,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from drake_riskview.config import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+
+# metres: a held-out pixel counts as observed when a keyframe saw its surface point within this.
+OBSERVED_TOLERANCE_M = 0.1
 
 
 def _path_poses(wp: np.ndarray, spacing: float):
@@ -52,6 +58,7 @@ def bench_mapping(quick: bool = False, scenario_path=None, corridor: float = 1.0
     from drake_riskview import metrics_image as MI
     from drake_riskview.groundtruth import GroundTruth
     from drake_riskview.mapping import SplatMapper
+    from drake_riskview.camera import backproject_depth
     from drake_riskview.robot import RgbdRig
 
     s = load_scenario(scenario_path or DEFAULT_SCENARIO)
@@ -79,9 +86,9 @@ def bench_mapping(quick: bool = False, scenario_path=None, corridor: float = 1.0
     gt = GroundTruth.from_scenario(s)
     rng = np.random.default_rng(seed)
     lo, hi = wp.min(0) - corridor, wp.max(0) + corridor
-    ps, ss, ds = [], [], []
+    views = []
     tries = 0
-    while len(ps) < heldout and tries < 200 * heldout:
+    while len(views) < heldout and tries < 200 * heldout:
         tries += 1
         p = rng.uniform(lo, hi)
         dist, head = _dist_to_path(p, wp)
@@ -93,24 +100,55 @@ def bench_mapping(quick: bool = False, scenario_path=None, corridor: float = 1.0
         ok = MI.valid_depth_mask(depth, cam.near, cam.far)
         if ok.mean() < 0.5:
             continue
-        pr, pd, _ = mapper.render(X)
-        ps.append(MI.psnr(pr.numpy(), rgb))
-        ss.append(MI.ssim(pr.numpy(), rgb))
-        ds.append(MI.depth_mae(pd.numpy(), depth, near=cam.near, far=cam.far))
-    return {
-        "mapping_psnr_db": float(np.mean(ps)),
-        "mapping_ssim": float(np.mean(ss)),
-        "mapping_depth_mae_m": float(np.nanmean(ds)),
+        views.append((rgb, depth, X, ok))
+    # Protocol check: the fraction of each held-out view's valid-depth pixels whose surface point
+    # some keyframe observed (no map can show what no keyframe saw).
+    observed = []
+    for rgb, depth, X, ok in views:
+        p_W, _ = backproject_depth(np.where(ok, depth, 0.0), cam, X, stride=1)
+        m = np.zeros_like(ok)
+        m[ok] = mapper.seen_by_keyframes(p_W, OBSERVED_TOLERANCE_M)
+        observed.append(m)
+
+    def score(prefix: str) -> dict:
+        ps, ss, ds, po = [], [], [], []
+        for (rgb, depth, X, ok), obs in zip(views, observed):
+            pr, pd, _ = mapper.render(X)
+            pr = pr.numpy()
+            ps.append(MI.psnr(pr, rgb))
+            ss.append(MI.ssim(pr, rgb))
+            ds.append(MI.depth_mae(pd.numpy(), depth, near=cam.near, far=cam.far))
+            err2 = ((pr - rgb.astype(np.float64) / 255.0) ** 2).mean(-1)[obs]
+            po.append(-10.0 * math.log10(max(float(err2.mean()), 1e-12)))
+        return {
+            f"{prefix}_psnr_db": float(np.mean(ps)),
+            f"{prefix}_ssim": float(np.mean(ss)),
+            f"{prefix}_depth_mae_m": float(np.nanmean(ds)),
+            f"{prefix}_psnr_db_min": float(np.min(ps)),
+            f"{prefix}_psnr_db_observed_px": float(np.mean(po)),
+        }
+
+    res = score("mapping")
+    res.update({
         "mapping_s_per_keyframe": float(np.mean(times[1:] if len(times) > 1 else times)),
         "mapping_fisher_s_per_keyframe": float(np.mean(fisher_t)),
         "mapping_keyframes": len(times),
-        "mapping_heldout_views": len(ps),
+        "mapping_heldout_views": len(views),
+        "mapping_heldout_observed_fraction": float(np.mean([o.sum() / ok.sum() for o, (*_, ok) in zip(observed, views)])),
         "mapping_num_splats": len(mapper.map),
-        "mapping_psnr_db_min": float(np.min(ps)),
+        "mapping_background_rgb": [round(float(c), 4) for c in mapper.background],
         "mapping_torch_threads": torch.get_num_threads(),
         "mapping_scenario": s.name,
         "mapping_corridor_m": corridor,
-    }
+        "mapping_iterations_per_keyframe": s.mapping.iterations_per_keyframe,
+        "mapping_window": s.mapping.window,
+    })
+    # Global refinement after the path (SplatMapper.refine; the closed loop does not run it).
+    rs = mapper.refine()
+    res.update(score("mapping_refined"))
+    res.update({"mapping_refine_s": rs.time_s, "mapping_refine_iterations": rs.iterations,
+                "mapping_refined_num_splats": rs.num_splats})
+    return res
 
 
 def main():

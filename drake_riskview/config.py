@@ -109,12 +109,19 @@ class MappingConfig:
     lr_means: float = 1e-3
     lr_scales: float = 5e-3
     lr_opacities: float = 5e-2
-    lr_colors: float = 5e-2
+    lr_colors: float = 5e-3  # 5e-2 made colours random-walk: more iterations then fitted worse
     init_opacity: float = 0.9
     densify_alpha: float = 0.5  # add splats where rendered alpha is below this
     densify_depth_error: float = 0.1  # metres: or where depth is off by more than this
+    densify_color_error: float = 0.1  # or where the mean |colour error| over RGB exceeds this (<= 0: off)
     prune_opacity: float = 0.005
     prune_scale: float = 0.5  # metres: splats larger than this are pruned
+    # Estimate the background colour from the pixels with depth beyond far (the sky of a roofless
+    # scene) and fit those pixels as background; off = the renderer's fixed background, ignored.
+    fit_background: bool = True
+    # SplatMapper.refine (after the path; the loop does not call it): passes over all keyframes.
+    refine_epochs: int = 3
+    refine_lr_factor: float = 1.0  # refinement learning rates = the ones above × this
     pose_noise_xyz: float = 0.0  # metres, std of simulated pose noise (robustness studies)
     pose_noise_rot: float = 0.0  # radians
     max_splats: int = 200_000

@@ -1,19 +1,25 @@
 """Online Gaussian-splat mapping from posed RGB-D keyframes (no Drake imports).
 
-Each keyframe (rgb, depth, X_WC) goes through four steps:
+Each keyframe (rgb, depth, X_WC) goes through these steps:
 
+0. **Background** (``fit_background``): pixels with depth beyond far (Drake: +inf, the sky of a
+   roofless scene) estimate the background colour (their median) and join the colour loss.
 1. **Densify** (seeding on the first frame): render the current map at the new pose; where the
-   rendered alpha is low or the observed surface lies in front of the rendered one by more than
-   ``densify_depth_error``, back-project every ``seed_stride``-th valid pixel to a new isotropic
-   splat: σ = ``init_scale_factor`` · stride · z / f (its pixel footprint at that depth), colour from
-   the RGB (sh0 = (c − 0.5) / C0), opacity ``init_opacity``.
+   rendered alpha is low, the observed surface lies in front of the rendered one by more than
+   ``densify_depth_error`` or (optionally) the colour is off by more than ``densify_color_error``,
+   back-project every ``seed_stride``-th valid pixel to a new isotropic splat: σ =
+   ``init_scale_factor`` · stride · z / f (its pixel footprint at that depth), colour from the RGB
+   (sh0 = (c − 0.5) / C0), opacity ``init_opacity``.
 2. **Optimise** L = L1(C, Ĉ) + ψ·L1(D, D̂) with Adam over a window of keyframes: the current one
    and up to ``window − 1`` past ones that see most of the current frame's points (projection into
    the past camera with a depth-consistency test, so walls occlude). Invalid depth (0, ±inf, NaN,
-   outside [near, far]) is masked out of both terms.
+   outside [near, far]) is masked out of the depth term and, sky pixels apart, the colour term.
 3. **Prune** transparent (opacity < ``prune_opacity``), huge (σ > ``prune_scale``) and never-seen
    splats (no gradient reached them in any optimisation step since they were added).
 4. **Prior**: add this view's full Fisher diagonal to ``map.fisher_prior`` (new splats start at 0).
+
+After the path, `SplatMapper.refine` runs ``refine_epochs`` passes of the same optimisation over
+all keyframes (a global refinement, as SLAM-style 3DGS mappers end with), then prunes.
 
 Camera poses come from the simulator; ``pose_noise_xyz`` / ``pose_noise_rot`` perturb them (i.i.d.
 per keyframe) for robustness studies. Everything random draws from ``cfg.seed``, so a run is
@@ -51,21 +57,37 @@ class KeyframeStats:
 
 
 @dataclass
+class RefineStats:
+    """What one `SplatMapper.refine` call did."""
+
+    keyframes: int  # keyframes refined over
+    iterations: int  # Adam steps
+    pruned: int  # splats removed afterwards
+    num_splats: int  # map size afterwards
+    time_s: float = 0.0  # wall time, seconds
+
+
+@dataclass
 class _Keyframe:
     rgb: torch.Tensor  # [H, W, 3] in [0, 1]
     depth: torch.Tensor  # [H, W] metres, 0 where invalid
     valid: torch.Tensor  # [H, W] bool, usable depth
+    sky: torch.Tensor  # [H, W] bool, depth beyond the far plane (nothing there): background pixels
     X_WC: torch.Tensor  # [4, 4] pose used for mapping
     p_WQ: np.ndarray  # [M, 3] subsampled world points, for the overlap test
 
 
 def _check_config(cfg: MappingConfig) -> None:
     for name in ("seed_stride", "iterations_per_keyframe", "window", "views_per_step", "overlap_stride",
-                 "max_splats"):
-        if getattr(cfg, name) < (0 if name == "iterations_per_keyframe" else 1):
-            raise InputError(f"MappingConfig.{name} must be a positive integer, got {getattr(cfg, name)}")
+                 "max_splats", "refine_epochs"):
+        lo = 0 if name in ("iterations_per_keyframe", "refine_epochs") else 1
+        if getattr(cfg, name) < lo:
+            what = "a positive integer" if lo else "an integer >= 0"
+            raise InputError(f"MappingConfig.{name} must be {what}, got {getattr(cfg, name)}")
     if not 0.0 < cfg.init_opacity < 1.0:
         raise InputError(f"MappingConfig.init_opacity must be in (0, 1), got {cfg.init_opacity}")
+    if not cfg.refine_lr_factor > 0:
+        raise InputError(f"MappingConfig.refine_lr_factor must be positive, got {cfg.refine_lr_factor}")
     if cfg.init_scale_factor <= 0 or cfg.prune_scale <= 0:
         raise InputError("MappingConfig.init_scale_factor and prune_scale must be positive")
     if cfg.pose_noise_xyz < 0 or cfg.pose_noise_rot < 0:
@@ -98,11 +120,30 @@ def frustum_mask(means: torch.Tensor, camera: PinholeCamera, X_WC: torch.Tensor,
         return (z > camera.near) & (p_C[:, 0].abs() <= tx * zc) & (p_C[:, 1].abs() <= ty * zc)
 
 
+def points_seen_by(p_WQ: np.ndarray, depth: np.ndarray, valid: np.ndarray, X_WC: np.ndarray,
+                   camera: PinholeCamera, tolerance: float) -> np.ndarray:
+    """[M] bool: which world points p_WQ [M, 3] (m) a depth frame (depth [H, W] m, valid [H, W]
+    bool, pose X_WC [4, 4]) observed: in front of the near plane, projecting into the image onto a
+    valid pixel whose depth is within `tolerance` metres of the point's (so walls occlude)."""
+    cam = camera
+    p_C = (p_WQ - X_WC[:3, 3]) @ X_WC[:3, :3]
+    z = p_C[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(cam.fx * p_C[:, 0] / z + cam.cx)
+        v = np.rint(cam.fy * p_C[:, 1] / z + cam.cy)
+    ok = (z > cam.near) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    ui, vi = u[ok].astype(int), v[ok].astype(int)
+    seen = np.zeros(p_WQ.shape[0], dtype=bool)
+    seen[ok] = valid[vi, ui] & (np.abs(depth[vi, ui] - z[ok]) < tolerance)
+    return seen
+
+
 def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: RenderConfig,
-                frustum_margin: float | None = None):
+                frustum_margin: float | None = None, background: torch.Tensor | None = None):
     """(rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) of the map, differentiable w.r.t. the
     map's tensors. With `frustum_margin`, only splats inside the widened frustum are rendered
-    (see `frustum_mask`); gradients of the others are zero.
+    (see `frustum_mask`); gradients of the others are zero. `background` [3] in [0, 1] replaces
+    ``render_cfg.background`` (the mapper's estimated one).
 
     Uses the fast `render.render_gaussians` (CPU)."""
     from drake_riskview.render import render_gaussians
@@ -115,7 +156,8 @@ def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: Ren
         quats = None if quats is None else quats[idx]
     return render_gaussians(
         means, scales, quats, op, col, camera, X_WC,
-        background=tuple(render_cfg.background), sigma_extent=render_cfg.sigma_extent,
+        background=tuple(render_cfg.background) if background is None else background,
+        sigma_extent=render_cfg.sigma_extent,
         eps2d=render_cfg.eps2d, min_alpha=render_cfg.min_alpha, max_alpha=render_cfg.max_alpha,
     )
 
@@ -173,6 +215,9 @@ class SplatMapper:
         self._keyframes: list[_Keyframe] = []
         self._rng = np.random.default_rng(self.cfg.seed)
         self._fisher_warned = False
+        # Background colour [3]: the renderer's until frames show sky (see `_update_background`).
+        self.background = torch.as_tensor(self.render_cfg.background, dtype=self.map.means.dtype)
+        self._sky_colors: list[torch.Tensor] = []  # per keyframe [k, 3], subsampled sky pixels
 
     # -------------------------------------------------------------------------------------------
     @property
@@ -194,21 +239,22 @@ class SplatMapper:
         Returns: KeyframeStats. Raises InputError on wrong shapes, bad values or no valid depth.
         """
         t0 = time.perf_counter()
-        rgb_t, depth_t, valid, X = self._check_frame(rgb, depth, X_WC)
+        rgb_t, depth_t, valid, sky, X = self._check_frame(rgb, depth, X_WC)
         X_used = self._noisy_pose(X)
+        self._update_background(rgb_t, sky)
         dtype = self.map.means.dtype
         X_t = torch.as_tensor(X_used, dtype=dtype)
 
         added = self._densify(rgb_t, depth_t, valid, X_t)
 
         p_over, _ = backproject_depth(depth_t.numpy(), self.camera, X_used, stride=self.cfg.overlap_stride)
-        kf = _Keyframe(rgb_t, depth_t, valid, X_t, p_over)
+        kf = _Keyframe(rgb_t, depth_t, valid, sky, X_t, p_over)
         window = self._select_window(kf)
         self._keyframes.append(kf)
         index = len(self._keyframes) - 1
         window_idx = [index] + window
 
-        loss0, loss1, seen = self._optimise(window_idx)
+        loss0, loss1, seen = self._optimise(self._window_schedule(window_idx))
         # Splats from earlier keyframes were seen when they were added (else they were pruned
         # then); only this keyframe's new splats can be never-seen.
         seen[: len(self.map) - added] = True
@@ -229,7 +275,46 @@ class SplatMapper:
         """(rgb [H, W, 3], depth [H, W] m, alpha [H, W]) of the current map at X_WC [4, 4], no grad."""
         X = torch.as_tensor(np.asarray(X_WC, dtype=np.float64), dtype=self.map.means.dtype)
         with torch.no_grad():
-            return render_view(self.map, self.camera, X, self.render_cfg, self.cfg.frustum_margin)
+            return render_view(self.map, self.camera, X, self.render_cfg, self.cfg.frustum_margin,
+                               self.background)
+
+    def refine(self) -> RefineStats:
+        """Global refinement once the path is driven, as SLAM-style 3DGS mappers end with one over
+        all their keyframes: online each splat only gets the few steps of the windows it was in,
+        so colours stay under-fitted. ``refine_epochs`` passes over every keyframe in a seeded
+        random order, ``views_per_step`` keyframes per Adam step, learning rates × ``refine_lr_factor``;
+        then transparent, huge and never-reached splats are pruned. No splats are added and the
+        Fisher prior is left as it is (no new views)."""
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        n, k = len(self._keyframes), cfg.views_per_step
+        schedule = []
+        for _ in range(cfg.refine_epochs):
+            order = [int(i) for i in self._rng.permutation(n)]
+            schedule += [order[i : i + k] for i in range(0, n, k)]
+        _, _, seen = self._optimise(schedule, cfg.refine_lr_factor)
+        pruned = self._prune(seen) if schedule else 0
+        return RefineStats(keyframes=n, iterations=len(schedule), pruned=pruned, num_splats=len(self.map),
+                           time_s=time.perf_counter() - t0)
+
+    def keyframe_loss(self, indices: list[int] | None = None) -> float:
+        """Mean mapping loss (L1 colour + ψ L1 depth, as optimised) of the map over keyframes
+        `indices` (default all), without gradients; NaN with no keyframes."""
+        idx = range(len(self._keyframes)) if indices is None else indices
+        with torch.no_grad():
+            losses = [float(self._window_loss(self._keyframes[i])) for i in idx]
+        return float(np.mean(losses)) if losses else float("nan")
+
+    def seen_by_keyframes(self, p_WQ: np.ndarray, tolerance: float) -> np.ndarray:
+        """[M] bool: world points p_WQ [M, 3] (m) that some keyframe observed (`points_seen_by`,
+        depth within `tolerance` m). For judging held-out views: a surface no keyframe saw
+        cannot be in the map."""
+        p = np.asarray(p_WQ, dtype=np.float64).reshape(-1, 3)
+        seen = np.zeros(p.shape[0], dtype=bool)
+        for kf in self._keyframes:
+            seen |= points_seen_by(p, kf.depth.numpy(), kf.valid.numpy(), kf.X_WC.numpy().astype(np.float64),
+                                   self.camera, tolerance)
+        return seen
 
     # -------------------------------------------------------------------------------------------
     def _check_frame(self, rgb, depth, X_WC):
@@ -265,6 +350,7 @@ class SplatMapper:
         depth = depth.astype(np.float64)
         with np.errstate(invalid="ignore"):
             valid = np.isfinite(depth) & (depth >= self.camera.near) & (depth <= self.camera.far)
+            sky = depth > self.camera.far  # +inf (Drake: nothing before the far plane); not NaN
         if not valid.any():
             raise EmptyFrameError(
                 "depth has no valid pixel (all 0, inf, NaN or outside the camera's "
@@ -282,7 +368,21 @@ class SplatMapper:
         ):
             raise InputError("X_WC must be a rigid transform: orthonormal rotation, last row [0, 0, 0, 1]")
         return (torch.from_numpy(rgb), torch.from_numpy(depth.astype(np.float32)),
-                torch.from_numpy(valid), X)
+                torch.from_numpy(valid), torch.from_numpy(sky), X)
+
+    def _update_background(self, rgb: torch.Tensor, sky: torch.Tensor) -> None:
+        """With ``cfg.fit_background``: background = per-channel median colour of the sky pixels
+        (depth beyond far) of all keyframes so far, subsampled every ``overlap_stride``-th pixel.
+        The scene's backdrop is then rendered instead of the renderer's fixed colour, and sky
+        pixels join the colour loss (pulling splats that bleed over them towards transparency)."""
+        if not self.cfg.fit_background:
+            return
+        s = self.cfg.overlap_stride
+        cols = rgb[::s, ::s][sky[::s, ::s]]
+        if cols.shape[0] == 0:
+            return
+        self._sky_colors.append(cols.to(self.background.dtype))
+        self.background = torch.cat(self._sky_colors).median(dim=0).values
 
     def _noisy_pose(self, X: np.ndarray) -> np.ndarray:
         """X with simulated pose noise: position + N(0, σ_xyz² I), orientation ∘ exp(N(0, σ_rot² I))."""
@@ -302,9 +402,12 @@ class SplatMapper:
         need = valid.clone()
         if len(self.map) > 0:
             with torch.no_grad():
-                _, d_hat, a_hat = render_view(self.map, cam, X_WC, self.render_cfg, self.cfg.frustum_margin)
+                c_hat, d_hat, a_hat = render_view(self.map, cam, X_WC, self.render_cfg, self.cfg.frustum_margin,
+                                                  self.background)
             d_norm = d_hat / a_hat.clamp_min(1e-6)
             unexplained = (a_hat < cfg.densify_alpha) | (depth < d_norm - cfg.densify_depth_error)
+            if cfg.densify_color_error > 0:
+                unexplained |= (c_hat - rgb).abs().mean(-1) > cfg.densify_color_error
             need &= unexplained
         s = cfg.seed_stride
         # Offset the sampling lattice per keyframe so repeated views fill in between earlier seeds.
@@ -341,64 +444,70 @@ class SplatMapper:
         k = self.cfg.window - 1
         if k <= 0 or not self._keyframes or kf.p_WQ.shape[0] == 0:
             return []
-        cam = self.camera
         scores = []
         for j, past in enumerate(self._keyframes):
-            X = past.X_WC.numpy().astype(np.float64)
-            p_C = (kf.p_WQ - X[:3, 3]) @ X[:3, :3]
-            z = p_C[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u = np.rint(cam.fx * p_C[:, 0] / z + cam.cx)
-                v = np.rint(cam.fy * p_C[:, 1] / z + cam.cy)
-            ok = (z > cam.near) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-            ui, vi = u[ok].astype(int), v[ok].astype(int)
-            d = past.depth.numpy()[vi, ui]
-            vis = past.valid.numpy()[vi, ui] & (np.abs(d - z[ok]) < self.cfg.overlap_depth_tolerance)
+            vis = points_seen_by(kf.p_WQ, past.depth.numpy(), past.valid.numpy(),
+                                 past.X_WC.numpy().astype(np.float64), self.camera,
+                                 self.cfg.overlap_depth_tolerance)
             scores.append((vis.sum() / kf.p_WQ.shape[0], j))
         scores = [(s, j) for s, j in scores if s >= self.cfg.min_overlap]
         scores.sort(key=lambda t: (-t[0], -t[1]))
         return [j for _, j in scores[:k]]
 
     def _window_loss(self, kf: _Keyframe) -> torch.Tensor:
-        rgb, depth, _ = render_view(self.map, self.camera, kf.X_WC, self.render_cfg, self.cfg.frustum_margin)
-        n = kf.valid.sum().clamp_min(1)
+        """L1 colour over the valid (and, with ``fit_background``, sky) pixels + ψ · L1 depth over
+        the valid ones, each a mean over its pixels."""
+        rgb, depth, _ = render_view(self.map, self.camera, kf.X_WC, self.render_cfg, self.cfg.frustum_margin,
+                                    self.background)
         m = kf.valid
-        l_c = (rgb - kf.rgb).abs().sum(-1)[m].sum() / (3 * n)
-        l_d = (depth - kf.depth).abs()[m].sum() / n
+        mc = (m | kf.sky) if self.cfg.fit_background else m
+        l_c = (rgb - kf.rgb).abs().sum(-1)[mc].sum() / (3 * mc.sum().clamp_min(1))
+        l_d = (depth - kf.depth).abs()[m].sum() / m.sum().clamp_min(1)
         return l_c + self.cfg.depth_weight * l_d
 
-    def _optimise(self, window_idx: list[int]) -> tuple[float, float, torch.Tensor]:
-        """Adam on the window's loss; returns (first loss, last loss, seen [N] bool)."""
+    def _window_schedule(self, window_idx: list[int]) -> list[list[int]]:
+        """Keyframes rendered at each of the ``iterations_per_keyframe`` Adam steps of one update:
+        the current one (window_idx[0]) on every other step (every step without past frames),
+        past ones in turn, up to ``views_per_step`` views per step."""
+        cfg = self.cfg
+        current, past = window_idx[0], window_idx[1:]
+        out, past_i = [], 0
+        for it in range(cfg.iterations_per_keyframe):
+            views = []
+            if it % 2 == 0 or not past:
+                views.append(current)
+            while len(views) < min(cfg.views_per_step, len(window_idx)):
+                if not past:
+                    break
+                views.append(past[past_i % len(past)])
+                past_i += 1
+                if len(views) < cfg.views_per_step and current not in views:
+                    views.append(current)
+            out.append(views)
+        return out
+
+    def _optimise(self, schedule: list[list[int]], lr_factor: float = 1.0
+                  ) -> tuple[float, float, torch.Tensor]:
+        """Adam on the mean loss of the keyframes listed for each step (one fresh optimiser, one
+        step per entry); returns (first loss, last loss, seen [N] bool: splats that got a
+        gradient). Learning rates are the config's times `lr_factor`."""
         cfg = self.cfg
         N = len(self.map)
         seen = torch.zeros(N, dtype=torch.bool)
-        if N == 0 or cfg.iterations_per_keyframe == 0:
+        if N == 0 or not schedule:
             return float("nan"), float("nan"), torch.ones(N, dtype=torch.bool)
         params = _param_tensors(self.map)
         for t in params.values():
             t.requires_grad_(True)
         opt = torch.optim.Adam([
-            {"params": [params["means"]], "lr": cfg.lr_means},
-            {"params": [params["log_scales"]], "lr": cfg.lr_scales},
-            {"params": [params["opacity_logits"]], "lr": cfg.lr_opacities},
-            {"params": [params["sh0"]], "lr": cfg.lr_colors},
+            {"params": [params["means"]], "lr": cfg.lr_means * lr_factor},
+            {"params": [params["log_scales"]], "lr": cfg.lr_scales * lr_factor},
+            {"params": [params["opacity_logits"]], "lr": cfg.lr_opacities * lr_factor},
+            {"params": [params["sh0"]], "lr": cfg.lr_colors * lr_factor},
         ], eps=1e-15)
-        current, past = window_idx[0], window_idx[1:]
         losses = []
-        past_i = 0
         try:
-            for it in range(cfg.iterations_per_keyframe):
-                views = []
-                # The current keyframe on every other step (every step without past frames).
-                if it % 2 == 0 or not past:
-                    views.append(current)
-                while len(views) < min(cfg.views_per_step, len(window_idx)):
-                    if not past:
-                        break
-                    views.append(past[past_i % len(past)])
-                    past_i += 1
-                    if len(views) < cfg.views_per_step and current not in views:
-                        views.append(current)
+            for views in schedule:
                 opt.zero_grad(set_to_none=True)
                 loss = sum(self._window_loss(self._keyframes[v]) for v in views) / len(views)
                 loss.backward()

@@ -87,8 +87,9 @@ def test_optimisation_reduces_loss_and_fits_the_frame():
 
 
 def test_densify_adds_only_where_the_map_is_wrong():
+    # Geometry only here (the colour criterion has its own test below).
     cfg = MappingConfig(iterations_per_keyframe=10, seed_stride=2, prune_opacity=0.0,
-                        prune_scale=1e9)
+                        prune_scale=1e9, densify_color_error=0.0)
     m = SplatMapper(CAM, cfg, RenderConfig())
     rgb, depth = plane_frame()
     X = X_WC_from_pose(0, 0, 0, X_BC)
@@ -110,6 +111,30 @@ def test_densify_adds_only_where_the_map_is_wrong():
     # The same frame again: the map now explains it; only a few edge pixels may still be off.
     st3 = m.add_keyframe(rgb2, depth2, X)
     assert st3.added <= 0.05 * (CAM.height // 2) * (CAM.width // 2)
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.2])
+def test_densify_on_colour_error(threshold):
+    """Same wall, same depth, but a block of the second frame changed colour: only with
+    densify_color_error on do splats get added, and then on the block's lattice pixels."""
+    cfg = MappingConfig(iterations_per_keyframe=10, seed_stride=2, prune_opacity=0.0, prune_scale=1e9,
+                        densify_color_error=threshold, update_fisher_prior=False)
+    m = SplatMapper(CAM, cfg, RenderConfig())
+    rgb, depth = plane_frame()
+    X = X_WC_from_pose(0, 0, 0, X_BC)
+    m.add_keyframe(rgb, depth, X)
+    n1 = len(m.map)
+    rgb2 = rgb.copy()
+    rgb2[8:16, 10:20] = [0.9, 0.1, 0.1]
+    st = m.add_keyframe(rgb2, depth, X)
+    if threshold <= 0:
+        assert st.added <= 2
+        return
+    assert st.added >= 0.8 * (8 * 10 / 4)
+    p_C = (m.map.means[n1:].double().numpy() - X[:3, 3]) @ X[:3, :3]
+    u = CAM.fx * p_C[:, 0] / p_C[:, 2] + CAM.cx
+    v = CAM.fy * p_C[:, 1] / p_C[:, 2] + CAM.cy
+    assert np.all((u > 8.5) & (u < 20.5) & (v > 6.5) & (v < 16.5))
 
 
 def test_prune_transparent_huge_and_keeps_good():
@@ -254,6 +279,113 @@ def test_bad_values_raise():
     assert m.num_keyframes == 0 and len(m.map) == 0
 
 
+def test_background_is_the_median_sky_colour():
+    """Pixels with depth beyond far (Drake: +inf) set the background to their per-channel median
+    (one outlier among the subsampled sky pixels does not move it); the map renders it where
+    it is empty. fit_background off: the renderer's background, sky pixels ignored."""
+    rgb, depth = plane_frame()
+    sky = np.array([0.8, 0.9, 1.0], np.float32)
+    rgb[:10], depth[:10] = sky, np.inf
+    rgb[0, 0] = 0.0  # an outlier on the subsampling lattice
+    X = X_WC_from_pose(0, 0, 0, X_BC)
+    cfg = MappingConfig(iterations_per_keyframe=10, update_fisher_prior=False)
+    m = SplatMapper(CAM, cfg, RenderConfig())
+    m.add_keyframe(rgb, depth, X)
+    assert torch.equal(m.background, torch.as_tensor(sky))
+    r, _, a = m.render(X)
+    empty = a.numpy() < 0.01
+    assert empty[:4].mean() > 0.9
+    np.testing.assert_allclose(r.numpy()[empty], np.broadcast_to(sky, r.numpy()[empty].shape), atol=0.01)
+    m0 = SplatMapper(CAM, MappingConfig(iterations_per_keyframe=10, update_fisher_prior=False,
+                                        fit_background=False), RenderConfig(background=[0.0, 0.0, 0.0]))
+    m0.add_keyframe(rgb, depth, X)
+    assert float(m0.background.abs().sum()) == 0.0
+    assert float(m0.render(X)[0][:4].max()) < 0.1
+
+
+def _consistent_frames(cam, poses, seed=0):
+    """RGB-D frames [(rgb [H,W,3], depth [H,W] m)] of one fixed random splat room, rendered at
+    `poses` [4, 4] with the map's own renderer (so all frames agree with one scene)."""
+    from drake_riskview.splats import random_room_map
+
+    gt = random_room_map(3000, room_size=(4.0, 4.0, 2.0), seed=seed)
+    out = []
+    for X in poses:
+        with torch.no_grad():
+            r, d, a = SplatMapper(cam, MappingConfig(), RenderConfig(), initial_map=gt).render(X)
+        dn = (d / a.clamp_min(1e-6)).numpy()
+        out.append((r.numpy().clip(0, 1), np.where(a.numpy() > 0.5, dn, np.inf).astype(np.float32)))
+    return out
+
+
+def test_refine_lowers_the_loss_on_its_keyframes_and_is_deterministic():
+    Xs = [X_WC_from_pose(2.0, 2.0, yaw, X_BC) for yaw in (0.0, 0.5, 1.0, 1.5)]
+    frames = _consistent_frames(CAM, Xs)
+
+    def run(epochs):
+        cfg = MappingConfig(iterations_per_keyframe=2, window=2, refine_epochs=epochs, update_fisher_prior=False)
+        m = SplatMapper(CAM, cfg, RenderConfig())
+        for (rgb, d), X in zip(frames, Xs):
+            m.add_keyframe(rgb, d, X)
+        before = [m.keyframe_loss([i]) for i in range(len(Xs))]
+        st = m.refine()
+        return m, before, st
+
+    m, before, st = run(8)
+    after = [m.keyframe_loss([i]) for i in range(len(Xs))]
+    assert st.keyframes == 4 and st.iterations == 8 * 4 and st.num_splats == len(m.map)
+    assert np.mean(after) < 0.8 * np.mean(before), (before, after)
+    assert all(a < b for a, b in zip(after, before)), (before, after)
+    # keyframe_loss is the mapping loss, recomputed here from plain renders.
+    rgb, d = frames[1]
+    r, dh, _ = m.render(Xs[1])
+    ok, sky = np.isfinite(d), np.isinf(d)
+    l_c = np.abs(r.numpy() - rgb).mean(-1)[ok | sky].mean()
+    l_d = np.abs(dh.numpy() - d)[ok].mean()
+    assert m.keyframe_loss([1]) == pytest.approx(l_c + m.cfg.depth_weight * l_d, rel=1e-4)
+    m2, _, _ = run(8)
+    for k in ("means", "log_scales", "opacity_logits", "sh0"):
+        assert torch.equal(getattr(m.map, k), getattr(m2.map, k))
+    m0, before0, st0 = run(0)
+    assert st0.iterations == 0 and st0.pruned == 0
+    assert [m0.keyframe_loss([i]) for i in range(len(Xs))] == before0
+
+
+def test_points_seen_by_depth_test_and_frustum():
+    """A wall at z = 2 m seen head-on: points on it inside the image are seen; points behind it
+    (occluded), in front of it (free space), outside the image or behind the camera are not;
+    an invalid pixel sees nothing. seen_by_keyframes is the OR over keyframes."""
+    from drake_riskview.mapping import points_seen_by
+
+    rgb, depth = plane_frame()
+    valid = np.ones_like(depth, bool)
+    valid[:, :4] = False
+    X = X_WC_from_pose(0, 0, 0, X_BC)
+
+    def at(u, v, z):  # world point on the ray through pixel (u, v) at camera depth z
+        p_C = np.array([(u - CAM.cx) / CAM.fx * z, (v - CAM.cy) / CAM.fy * z, z])
+        return X[:3, :3] @ p_C + X[:3, 3]
+
+    pts = np.array([at(10, 10, 2.0), at(10, 10, 2.05), at(10, 10, 3.0), at(10, 10, 1.0),
+                    at(40, 10, 2.0), at(2, 10, 2.0), at(10, 10, -2.0)])
+    got = points_seen_by(pts, depth, valid, X, CAM, 0.1)
+    assert got.tolist() == [True, True, False, False, False, False, False]
+    m = SplatMapper(CAM, MappingConfig(iterations_per_keyframe=0, update_fisher_prior=False), RenderConfig())
+    m.add_keyframe(rgb, depth, X)
+    X2 = X_WC_from_pose(0, 0, math.pi, X_BC)  # looks the other way: sees its own wall only
+    m.add_keyframe(rgb, depth, X2)
+    behind = X2[:3, :3] @ np.array([0.0, 0.0, 2.0]) + X2[:3, 3]
+    assert m.seen_by_keyframes(np.vstack([pts[:3], behind]), 0.1).tolist() == [True, True, False, True]
+
+
+def test_bad_mapping_config_raises():
+    for kw, needle in [({"refine_epochs": -1}, "refine_epochs"), ({"refine_lr_factor": 0.0}, "refine_lr_factor"),
+                       ({"iterations_per_keyframe": -1}, "iterations_per_keyframe"),
+                       ({"window": 0}, "window")]:
+        with pytest.raises(InputError, match=needle):
+            SplatMapper(CAM, MappingConfig(**kw), RenderConfig())
+
+
 # ------------------------------------------------------------------------------------------------
 # Metrics
 # ------------------------------------------------------------------------------------------------
@@ -298,7 +430,7 @@ def test_lpips_is_skipped_without_local_weights(rng):
 @pytest.mark.slow
 def test_mapping_tiny_room_heldout_quality():
     """Map 10 keyframes along tiny_room's reference path (80×60), then render 8 held-out views
-    within 0.3 m / 0.5 rad of the path. Measured here: mean PSNR ≈ 22 dB, depth MAE ≈ 0.095 m.
+    within 0.3 m / 0.5 rad of the path. Measured here: mean PSNR ≈ 23 dB, depth MAE ≈ 0.088 m.
     Bounds: mean PSNR ≥ 19 dB, mean depth MAE ≤ 0.15 m."""
     from drake_riskview.config import SCENARIOS_DIR, load_scenario
     from drake_riskview.robot import RgbdRig

@@ -22,7 +22,7 @@ planning:
   gamma: 0.27
   waypoint_spacing: 1.0  # metres between local waypoints (one NBV + keyframe each)
 mapping:
-  iterations_per_keyframe: 6
+  iterations_per_keyframe: 20
   window: 3
 risk:
   alpha_cap: 3.0  # metres; far above gamma, bounds the risk-field search
