@@ -56,9 +56,9 @@ def bench_mapping(quick: bool = False, scenario_path=None, corridor: float = 1.0
     import torch
 
     from drake_riskview import metrics_image as MI
+    from drake_riskview.camera import backproject_depth
     from drake_riskview.groundtruth import GroundTruth
     from drake_riskview.mapping import SplatMapper
-    from drake_riskview.camera import backproject_depth
     from drake_riskview.robot import RgbdRig
 
     s = load_scenario(scenario_path or DEFAULT_SCENARIO)
