@@ -34,6 +34,7 @@ from drake_riskview.render import (
     PairCapture,
     _gather_rows,
     _scatter_rows,
+    map_background,
     project_gaussians,
     rasterize_projected,
     render_gaussians,
@@ -101,7 +102,7 @@ def fisher_diagonal(
         if n == 0:
             return out
         cap = PairCapture(detach=not create_graph)
-        bg = torch.as_tensor(cfg.background, dtype=dtype, device=dev)
+        bg = torch.as_tensor(map_background(gmap, cfg), dtype=dtype, device=dev)
         rgb, depth, _ = rasterize_projected(
             proj, opac[proj.index], colors[proj.index], camera, background=bg,
             sigma_extent=cfg.sigma_extent, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
@@ -182,7 +183,7 @@ def naive_squared_sum(
     with torch.enable_grad():
         rgb, depth, _ = render_gaussians(
             leaves["means"], torch.exp(leaves["log_scales"]), quats, leaves["opacities"],
-            leaves["colors"], camera, X_WC, background=cfg.background, sigma_extent=cfg.sigma_extent,
+            leaves["colors"], camera, X_WC, background=map_background(gmap, cfg), sigma_extent=cfg.sigma_extent,
             eps2d=cfg.eps2d, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
         )
         sums = [rgb[..., 0].sum(), rgb[..., 1].sum(), rgb[..., 2].sum(), depth.sum()]

@@ -39,6 +39,7 @@ from drake_riskview.camera import PinholeCamera, backproject_depth
 from drake_riskview.config import MappingConfig, RenderConfig
 from drake_riskview.errors import EmptyFrameError, InputError
 
+
 @dataclass
 class KeyframeStats:
     """What one `SplatMapper.add_keyframe` call did."""
@@ -215,8 +216,10 @@ class SplatMapper:
         self._keyframes: list[_Keyframe] = []
         self._rng = np.random.default_rng(self.cfg.seed)
         self._fisher_warned = False
-        # Background colour [3]: the renderer's until frames show sky (see `_update_background`).
-        self.background = torch.as_tensor(self.render_cfg.background, dtype=self.map.means.dtype)
+        # Background colour [3]: the map's, else the renderer's until frames show sky (see
+        # `_update_background`); kept on the map too so that every renderer of it uses it.
+        bg = self.map.background if self.map.background is not None else self.render_cfg.background
+        self.background = torch.as_tensor(bg, dtype=self.map.means.dtype)
         self._sky_colors: list[torch.Tensor] = []  # per keyframe [k, 3], subsampled sky pixels
 
     # -------------------------------------------------------------------------------------------
@@ -383,6 +386,7 @@ class SplatMapper:
             return
         self._sky_colors.append(cols.to(self.background.dtype))
         self.background = torch.cat(self._sky_colors).median(dim=0).values
+        self.map.background = self.background
 
     def _noisy_pose(self, X: np.ndarray) -> np.ndarray:
         """X with simulated pose noise: position + N(0, σ_xyz² I), orientation ∘ exp(N(0, σ_rot² I))."""

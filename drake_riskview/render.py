@@ -473,9 +473,17 @@ def render_gaussians_gsplat(
     return img[0, ..., :3], img[0, ..., 3], alpha[0, ..., 0]
 
 
+def map_background(gmap, cfg: RenderConfig):
+    """The colour shown where no splat is: the map's own (estimated by the mapper), else the
+    RenderConfig's. [3] tensor or a 3-sequence, RGB in [0, 1]."""
+    return gmap.background if getattr(gmap, "background", None) is not None else cfg.background
+
+
 def render_map(gmap, camera: PinholeCamera, X_WC, cfg: RenderConfig | None = None) -> RenderOutput:
-    """Render a `GaussianMap` with the settings of a `RenderConfig` (default: RenderConfig())."""
+    """Render a `GaussianMap` with the settings of a `RenderConfig` (default: RenderConfig());
+    the background is `map_background`."""
     cfg = RenderConfig() if cfg is None else cfg
+    background = map_background(gmap, cfg)
     if cfg.backend not in ("auto", "torch", "gsplat"):
         raise InputError(f"RenderConfig.backend is {cfg.backend!r}; use auto, torch or gsplat")
     use_gsplat = cfg.backend == "gsplat" or (
@@ -483,10 +491,10 @@ def render_map(gmap, camera: PinholeCamera, X_WC, cfg: RenderConfig | None = Non
     )
     args = (gmap.means, gmap.scales(), gmap.quats, gmap.opacities(), gmap.colors(), camera, X_WC)
     if use_gsplat:
-        return RenderOutput(*render_gaussians_gsplat(*args, background=cfg.background, eps2d=cfg.eps2d))
+        return RenderOutput(*render_gaussians_gsplat(*args, background=background, eps2d=cfg.eps2d))
     return RenderOutput(
         *render_gaussians(
-            *args, background=cfg.background, sigma_extent=cfg.sigma_extent, eps2d=cfg.eps2d,
+            *args, background=background, sigma_extent=cfg.sigma_extent, eps2d=cfg.eps2d,
             min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
         )
     )
@@ -498,6 +506,7 @@ __all__ = [
     "RenderOutput",
     "gsplat_available",
     "gsplat_camera",
+    "map_background",
     "project_gaussians",
     "rasterize_projected",
     "render_gaussians",

@@ -64,6 +64,7 @@ class GaussianMap:
         sh_rest: torch.Tensor | None = None,  # [N, K, 3]
         quats: torch.Tensor | None = None,  # [N, 4] (w, x, y, z)
         fisher_prior: dict[str, torch.Tensor] | None = None,
+        background: torch.Tensor | None = None,  # [3] RGB in [0, 1]; None = the renderer's
     ):
         n = means.shape[0] if means.ndim == 2 else -1
         if means.ndim != 2 or means.shape[1] != 3:
@@ -84,12 +85,27 @@ class GaussianMap:
             raise InputError("an isotropic map (log_scales [N, 1]) has no rotation; pass quats=None")
         self.means, self.log_scales, self.opacity_logits = means, log_scales, opacity_logits
         self.sh0, self.sh_rest, self.quats = sh0, sh_rest, quats
+        self.background = background
         self.fisher_prior = self._zero_prior() if fisher_prior is None else dict(fisher_prior)
         for k in PRIOR_KEYS:
             want = (n, self._prior_width(k))
             got = self.fisher_prior.get(k)
             if got is None or tuple(got.shape) != want:
                 raise InputError(f"fisher_prior[{k!r}] must be {want}, got {None if got is None else tuple(got.shape)}")
+
+    @property
+    def background(self) -> torch.Tensor | None:
+        """The colour [3] in [0, 1] seen where no splat is (the mapper estimates it from sky
+        pixels), or None for the renderer's RenderConfig.background."""
+        return self._background
+
+    @background.setter
+    def background(self, value) -> None:
+        if value is not None:
+            value = torch.as_tensor(value, dtype=self.means.dtype, device=self.means.device).detach().clone()
+            if tuple(value.shape) != (3,) or not bool(torch.isfinite(value).all()):
+                raise InputError(f"background must be 3 finite RGB values in [0, 1], got {value.tolist()}")
+        self._background = value
 
     # -- construction ---------------------------------------------------------------------------
     @classmethod
@@ -167,7 +183,7 @@ class GaussianMap:
         return GaussianMap(
             fn(self.means), fn(self.log_scales), fn(self.opacity_logits), fn(self.sh0),
             fn(self.sh_rest), None if self.quats is None else fn(self.quats),
-            {k: prior_fn(v) for k, v in self.fisher_prior.items()},
+            {k: prior_fn(v) for k, v in self.fisher_prior.items()}, self.background,
         )
 
     def clone(self) -> GaussianMap:
@@ -220,6 +236,7 @@ class GaussianMap:
             cat(self.opacity_logits, other.opacity_logits), cat(self.sh0, other.sh0),
             cat(pad(self.sh_rest), pad(other.sh_rest)), quats,
             {key: cat(self.fisher_prior[key], other.fisher_prior[key]) for key in PRIOR_KEYS},
+            self.background if self.background is not None else other.background,
         )
 
     concat = add
@@ -283,9 +300,28 @@ def save_ply(gmap: GaussianMap, path: str | os.PathLike) -> None:
     cols.append(q)
     data = np.ascontiguousarray(np.concatenate(cols, 1), dtype="<f4")
     header = "ply\nformat binary_little_endian 1.0\ncomment drake_riskview GaussianMap\n"
+    if g.background is not None:  # a comment: other 3DGS readers skip it
+        header += _BACKGROUND_COMMENT + " ".join(repr(float(c)) for c in g.background) + "\n"
     header += f"element vertex {n}\n" + "".join(f"property float {m}\n" for m in names)
     header += "end_header\n"
     write_bytes(path, header.encode("ascii") + data.tobytes())
+
+
+_BACKGROUND_COMMENT = "comment background "  # PLY header line: the map's background RGB
+
+
+def _header_background(header: bytes, path) -> list[float] | None:
+    """The background RGB of a `_BACKGROUND_COMMENT` line in a PLY header, or None."""
+    for line in header.decode("ascii", errors="replace").splitlines():
+        if line.startswith(_BACKGROUND_COMMENT):
+            try:
+                rgb = [float(v) for v in line[len(_BACKGROUND_COMMENT):].split()]
+            except ValueError:
+                rgb = []
+            if len(rgb) != 3 or not all(math.isfinite(v) for v in rgb):
+                raise MapFileError(f"{path}: malformed header line {line!r} (want 3 RGB values)")
+            return rgb
+    return None
 
 
 def _parse_header(raw: bytes, path) -> tuple[str, int, list[tuple[str, str]], int]:
@@ -390,7 +426,8 @@ def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> G
     if quats is not None and scales.shape[1] == 1:
         scales = np.repeat(scales, 3, 1)
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=dtype)
-    return GaussianMap(t(means), t(scales), t(opac), t(sh0), t(sh_rest), None if quats is None else t(quats))
+    return GaussianMap(t(means), t(scales), t(opac), t(sh0), t(sh_rest), None if quats is None else t(quats),
+                       background=_header_background(raw[:offset], path))
 
 
 __all__ = ["PRIOR_KEYS", "SH_C0", "GaussianMap", "load_ply", "random_room_map", "rgb_to_sh0", "save_ply"]

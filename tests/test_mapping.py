@@ -292,6 +292,9 @@ def test_background_is_the_median_sky_colour():
     m = SplatMapper(CAM, cfg, RenderConfig())
     m.add_keyframe(rgb, depth, X)
     assert torch.equal(m.background, torch.as_tensor(sky))
+    assert torch.equal(m.map.background, m.background)  # the map carries it (render_map, .ply)
+    again = SplatMapper(CAM, cfg, RenderConfig(), initial_map=m.map.clone())
+    assert torch.equal(again.background, m.background)
     r, _, a = m.render(X)
     empty = a.numpy() < 0.01
     assert empty[:4].mean() > 0.9
@@ -299,7 +302,7 @@ def test_background_is_the_median_sky_colour():
     m0 = SplatMapper(CAM, MappingConfig(iterations_per_keyframe=10, update_fisher_prior=False,
                                         fit_background=False), RenderConfig(background=[0.0, 0.0, 0.0]))
     m0.add_keyframe(rgb, depth, X)
-    assert float(m0.background.abs().sum()) == 0.0
+    assert float(m0.background.abs().sum()) == 0.0 and m0.map.background is None
     assert float(m0.render(X)[0][:4].max()) < 0.1
 
 

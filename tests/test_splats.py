@@ -205,3 +205,35 @@ def test_random_room_map_lies_on_the_walls():
     L = torch.tensor([4.0, 3.0, 2.0], dtype=torch.float64)
     on_wall = ((p.abs() < 1e-5) | ((p - L).abs() < 1e-5)).any(1)
     assert on_wall.all() and (p >= -1e-5).all() and (p <= L + 1e-5).all()
+
+
+def test_background_travels_with_the_map_and_its_ply(tmp_path):
+    """A map's background (the mapper's sky estimate) survives set operations, dtype/device
+    moves and a .ply round trip (as a header comment that other 3DGS readers skip)."""
+    from drake_riskview.camera import PinholeCamera
+    from drake_riskview.config import RenderConfig
+    from drake_riskview.render import render_map
+
+    gmap = make_map("iso", n=20, k=0)
+    assert gmap.background is None
+    gmap.background = [0.6, 0.7, 0.9]
+    assert gmap.select(torch.arange(20) < 5).background.tolist() == pytest.approx([0.6, 0.7, 0.9])
+    assert gmap.to(dtype=torch.float64).background.dtype == torch.float64
+    assert make_map("iso", n=3, k=0).add(gmap).background.tolist() == pytest.approx([0.6, 0.7, 0.9])
+    path = tmp_path / "bg.ply"
+    save_ply(gmap, path)
+    back = load_ply(path)
+    assert torch.equal(back.background, gmap.background)
+    assert_maps_equal(gmap, back)
+    # An empty view renders the map's background, not RenderConfig's black.
+    cam = PinholeCamera(8, 6, 5.0, 5.0, 4.0, 3.0)
+    X = torch.eye(4)
+    X[2, 3] = 100.0  # far beyond every splat, looking away
+    rgb = render_map(gmap, cam, X, RenderConfig()).rgb
+    assert torch.allclose(rgb, gmap.background.expand_as(rgb))
+    with pytest.raises(InputError, match="background"):
+        gmap.background = [0.1, 0.2]
+    text = path.read_bytes().replace(b"comment background ", b"comment background x ")
+    (tmp_path / "bad.ply").write_bytes(text)
+    with pytest.raises(MapFileError, match="background"):
+        load_ply(tmp_path / "bad.ply")
