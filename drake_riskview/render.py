@@ -33,6 +33,8 @@ from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
 from drake_riskview.render_dense import clamp_to_view, quat_to_rotmat
 
+_DEFAULTS = RenderConfig()  # keyword defaults: the same as the config's
+
 # Relative slack on the pixel boxes (box only; the exact rules decide afterwards), so a pair on
 # the ellipse boundary is never lost to rounding of the box bounds.
 _BOX_SLACK = 1e-6
@@ -390,11 +392,11 @@ def render_gaussians(
     camera: PinholeCamera,
     X_WC: torch.Tensor,  # [4, 4] camera pose in world
     *,
-    background=(0.0, 0.0, 0.0),
-    sigma_extent: float = 3.0,
-    eps2d: float = 0.3,
-    min_alpha: float = 1.0 / 255.0,
-    max_alpha: float = 0.99,
+    background=tuple(_DEFAULTS.background),
+    sigma_extent: float = _DEFAULTS.sigma_extent,
+    eps2d: float = _DEFAULTS.eps2d,
+    min_alpha: float = _DEFAULTS.min_alpha,
+    max_alpha: float = _DEFAULTS.max_alpha,
     capture: PairCapture | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Render (rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) on the CPU; differentiable.
@@ -450,7 +452,7 @@ def gsplat_camera(camera: PinholeCamera, X_WC: torch.Tensor) -> tuple[torch.Tens
 
 def render_gaussians_gsplat(
     means, scales, quats, opacities, colors, camera: PinholeCamera, X_WC, *,
-    background=(0.0, 0.0, 0.0), eps2d: float = 0.3,
+    background=tuple(_DEFAULTS.background), eps2d: float = _DEFAULTS.eps2d,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """gsplat's CUDA rasterizer with our conventions. Same outputs; close to (not bit-equal with)
     the contract: gsplat uses its own 3.33σ tiles and alpha cut-offs. Float32, CUDA tensors."""

@@ -25,6 +25,9 @@ from __future__ import annotations
 import torch
 
 from drake_riskview.camera import PinholeCamera
+from drake_riskview.config import RenderConfig
+
+_DEFAULTS = RenderConfig()  # keyword defaults: the same as the config's
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
@@ -74,11 +77,11 @@ def render_dense(
     camera: PinholeCamera,
     X_WC: torch.Tensor,  # [4, 4] camera pose in world
     *,
-    background=(0.0, 0.0, 0.0),
-    sigma_extent: float = 3.0,
-    eps2d: float = 0.3,
-    min_alpha: float = 1.0 / 255.0,
-    max_alpha: float = 0.99,
+    background=tuple(_DEFAULTS.background),
+    sigma_extent: float = _DEFAULTS.sigma_extent,
+    eps2d: float = _DEFAULTS.eps2d,
+    min_alpha: float = _DEFAULTS.min_alpha,
+    max_alpha: float = _DEFAULTS.max_alpha,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Render (rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) by brute force; differentiable."""
     dtype = means.dtype
