@@ -1,4 +1,4 @@
-"""The AV@R risk field α(q) = min_i AV@R_ε(d(q, x_i)) on a grid, exact, with a KD-tree bound.
+"""The AV@R risk field α(q) = min_i AV@R_ε(d(q, x_i)) on a grid, exact, by a bucketed search.
 
 Exact search (never the |Q|·N brute force), compiled with numba: splats and query points are
 sorted into the cubes of one bucket grid (``RiskConfig.bucket_size``). The points of one bucket
