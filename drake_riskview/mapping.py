@@ -140,14 +140,14 @@ def points_seen_by(p_WQ: np.ndarray, depth: np.ndarray, valid: np.ndarray, X_WC:
 
 
 def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: RenderConfig,
-                frustum_margin: float | None = None, background: torch.Tensor | None = None):
+                frustum_margin: float | None = None):
     """(rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) of the map, differentiable w.r.t. the
     map's tensors. With `frustum_margin`, only splats inside the widened frustum are rendered
-    (see `frustum_mask`); gradients of the others are zero. `background` [3] in [0, 1] replaces
-    ``render_cfg.background`` (the mapper's estimated one).
+    (see `frustum_mask`); gradients of the others are zero. The background is
+    `render.map_background` (the map's estimated one, else ``render_cfg.background``).
 
     Uses the fast `render.render_gaussians` (CPU)."""
-    from drake_riskview.render import render_gaussians
+    from drake_riskview.render import map_background, render_gaussians
 
     means, scales, quats = gmap.means, gmap.scales(), gmap.quats
     op, col = gmap.opacities(), gmap.colors()
@@ -157,8 +157,7 @@ def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: Ren
         quats = None if quats is None else quats[idx]
     return render_gaussians(
         means, scales, quats, op, col, camera, X_WC,
-        background=tuple(render_cfg.background) if background is None else background,
-        sigma_extent=render_cfg.sigma_extent,
+        background=map_background(gmap, render_cfg), sigma_extent=render_cfg.sigma_extent,
         eps2d=render_cfg.eps2d, min_alpha=render_cfg.min_alpha, max_alpha=render_cfg.max_alpha,
     )
 
@@ -216,13 +215,17 @@ class SplatMapper:
         self._keyframes: list[_Keyframe] = []
         self._rng = np.random.default_rng(self.cfg.seed)
         self._fisher_warned = False
-        # Background colour [3]: the map's, else the renderer's until frames show sky (see
-        # `_update_background`); kept on the map too so that every renderer of it uses it.
-        bg = self.map.background if self.map.background is not None else self.render_cfg.background
-        self.background = torch.as_tensor(bg, dtype=self.map.means.dtype)
         self._sky_colors: list[torch.Tensor] = []  # per keyframe [k, 3], subsampled sky pixels
 
     # -------------------------------------------------------------------------------------------
+    @property
+    def background(self) -> torch.Tensor:
+        """Background colour [3] in [0, 1]: the map's (estimated from sky pixels, see
+        `_update_background`; kept on the map so that every renderer of it uses it), else the
+        renderer's."""
+        bg = self.map.background
+        return bg if bg is not None else torch.as_tensor(self.render_cfg.background, dtype=self.map.means.dtype)
+
     @property
     def num_keyframes(self) -> int:
         return len(self._keyframes)
@@ -278,8 +281,7 @@ class SplatMapper:
         """(rgb [H, W, 3], depth [H, W] m, alpha [H, W]) of the current map at X_WC [4, 4], no grad."""
         X = torch.as_tensor(np.asarray(X_WC, dtype=np.float64), dtype=self.map.means.dtype)
         with torch.no_grad():
-            return render_view(self.map, self.camera, X, self.render_cfg, self.cfg.frustum_margin,
-                               self.background)
+            return render_view(self.map, self.camera, X, self.render_cfg, self.cfg.frustum_margin)
 
     def refine(self) -> RefineStats:
         """Global refinement once the path is driven, as SLAM-style 3DGS mappers end with one over
@@ -384,9 +386,8 @@ class SplatMapper:
         cols = rgb[::s, ::s][sky[::s, ::s]]
         if cols.shape[0] == 0:
             return
-        self._sky_colors.append(cols.to(self.background.dtype))
-        self.background = torch.cat(self._sky_colors).median(dim=0).values
-        self.map.background = self.background
+        self._sky_colors.append(cols.to(self.map.means.dtype))
+        self.map.background = torch.cat(self._sky_colors).median(dim=0).values
 
     def _noisy_pose(self, X: np.ndarray) -> np.ndarray:
         """X with simulated pose noise: position + N(0, σ_xyz² I), orientation ∘ exp(N(0, σ_rot² I))."""
@@ -406,8 +407,7 @@ class SplatMapper:
         need = valid.clone()
         if len(self.map) > 0:
             with torch.no_grad():
-                c_hat, d_hat, a_hat = render_view(self.map, cam, X_WC, self.render_cfg, self.cfg.frustum_margin,
-                                                  self.background)
+                c_hat, d_hat, a_hat = render_view(self.map, cam, X_WC, self.render_cfg, self.cfg.frustum_margin)
             d_norm = d_hat / a_hat.clamp_min(1e-6)
             unexplained = (a_hat < cfg.densify_alpha) | (depth < d_norm - cfg.densify_depth_error)
             if cfg.densify_color_error > 0:
@@ -461,8 +461,7 @@ class SplatMapper:
     def _window_loss(self, kf: _Keyframe) -> torch.Tensor:
         """L1 colour over the valid (and, with ``fit_background``, sky) pixels + ψ · L1 depth over
         the valid ones, each a mean over its pixels."""
-        rgb, depth, _ = render_view(self.map, self.camera, kf.X_WC, self.render_cfg, self.cfg.frustum_margin,
-                                    self.background)
+        rgb, depth, _ = render_view(self.map, self.camera, kf.X_WC, self.render_cfg, self.cfg.frustum_margin)
         m = kf.valid
         mc = (m | kf.sky) if self.cfg.fit_background else m
         l_c = (rgb - kf.rgb).abs().sum(-1)[mc].sum() / (3 * mc.sum().clamp_min(1))
