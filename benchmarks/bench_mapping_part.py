@@ -118,8 +118,7 @@ def bench_mapping(quick: bool = False, scenario_path=None, corridor: float = 1.0
             ps.append(MI.psnr(pr, rgb))
             ss.append(MI.ssim(pr, rgb))
             ds.append(MI.depth_mae(pd.numpy(), depth, near=cam.near, far=cam.far))
-            err2 = ((pr - rgb.astype(np.float64) / 255.0) ** 2).mean(-1)[obs]
-            po.append(-10.0 * math.log10(max(float(err2.mean()), 1e-12)))
+            po.append(MI.psnr(pr, rgb, mask=obs))
         return {
             f"{prefix}_psnr_db": float(np.mean(ps)),
             f"{prefix}_ssim": float(np.mean(ss)),

@@ -40,12 +40,18 @@ def _pair(pred, gt, what: str) -> tuple[np.ndarray, np.ndarray]:
     return p, g
 
 
-def psnr(pred, gt) -> float:
-    """Peak signal-to-noise ratio in dB of RGB images [H, W, 3] in [0, 1] (or uint8).
-    Identical images give +inf."""
+def psnr(pred, gt, mask=None) -> float:
+    """Peak signal-to-noise ratio in dB of RGB images [H, W, 3] in [0, 1] (or uint8), over the
+    pixels where `mask` [H, W] bool is set (default: all). Identical images give +inf."""
     from skimage.metrics import peak_signal_noise_ratio
 
     p, g = _pair(pred, gt, "psnr")
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != p.shape[:2] or not mask.any():
+            raise InputError(f"psnr mask must be a non-empty [H, W] = {p.shape[:2]} bool image, "
+                             f"got shape {mask.shape} with {int(mask.sum())} pixels set")
+        p, g = p[mask], g[mask]
     if np.array_equal(p, g):
         return float("inf")
     return float(peak_signal_noise_ratio(g, p, data_range=1.0))

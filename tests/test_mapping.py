@@ -396,6 +396,12 @@ def test_metrics_closed_forms(rng):
     gt = rng.uniform(0.2, 0.8, (20, 30, 3))
     assert MI.psnr(gt, gt) == math.inf
     assert MI.psnr(gt + 0.1, gt) == pytest.approx(20.0, abs=1e-6)  # -20 log10(0.1)
+    half = np.zeros(gt.shape[:2], dtype=bool)
+    half[:10] = True
+    off = gt + np.where(half[..., None], 0.1, 0.15)  # masked pixels 0.1 off, the others 0.15
+    assert MI.psnr(off, gt, mask=half) == pytest.approx(20.0, abs=1e-6)
+    with pytest.raises(InputError, match="mask"):
+        MI.psnr(off, gt, mask=np.zeros(gt.shape[:2], dtype=bool))
     assert MI.ssim(gt, gt) == pytest.approx(1.0)
     assert MI.ssim(rng.uniform(0, 1, gt.shape), gt) < 0.5
     u8 = (gt * 255).round().astype(np.uint8)
