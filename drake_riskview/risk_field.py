@@ -63,6 +63,13 @@ def _check_splats(means, scales, opacities, quats):
     return means, scales, opacities, quats
 
 
+def _bucket_size(cfg: RiskConfig) -> float:
+    """RiskConfig.bucket_size in metres, validated (ConfigError unless > 0)."""
+    if not cfg.bucket_size > 0:
+        raise ConfigError(f"risk.bucket_size must be > 0 metres, got {cfg.bucket_size}")
+    return float(cfg.bucket_size)
+
+
 def alpha_cap(cfg: RiskConfig) -> float:
     """The clamp on α in metres: RiskConfig.alpha_cap, or +inf when that is <= 0 (no cap)."""
     return float(cfg.alpha_cap) if cfg.alpha_cap > 0 else np.inf
@@ -302,14 +309,12 @@ class SplatSet:
 
     def __init__(self, means, scales, opacities, quats, cfg: RiskConfig, *, ground: bool):
         means, scales, opacities, quats = _check_splats(means, scales, opacities, quats)
-        if not cfg.bucket_size > 0:
-            raise ConfigError(f"risk.bucket_size must be > 0 metres, got {cfg.bucket_size}")
+        self.bucket_size = _bucket_size(cfg)
         keep = opacities >= cfg.min_opacity
         if ground:
             keep &= means[:, 2] >= cfg.ground_ignore_below
         self.k = k_factor(cfg.epsilon)
         self.anisotropic = bool(cfg.anisotropic)
-        self.bucket_size = float(cfg.bucket_size)
         self.means = means[keep]
         scales = scales[keep]
         self.sigma = scales.max(axis=1)  # [n] largest std: the isotropic σ and the aniso bound
@@ -344,9 +349,10 @@ def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf, workers
     cap bounds the search radius, which makes points far from every splat cheap. `workers`
     threads (<= 0: one per CPU). See the module docstring for the search."""
     p_WQ = np.asarray(p_WQ, dtype=float)
-    if p_WQ.ndim != 2 or p_WQ.shape[1] != 3 or not np.all(np.isfinite(p_WQ)):
-        raise InputError(f"query points must be finite [M, 3] metres, got shape {p_WQ.shape}"
-                         + ("" if p_WQ.ndim != 2 or np.all(np.isfinite(p_WQ)) else " with NaN/inf"))
+    if p_WQ.ndim != 2 or p_WQ.shape[1] != 3:
+        raise InputError(f"query points must be [M, 3] metres, got shape {p_WQ.shape}")
+    if not np.all(np.isfinite(p_WQ)):
+        raise InputError("query points contain NaN/inf; pass finite [M, 3] metres")
     M, n = len(p_WQ), len(splats)
     if n == 0 or M == 0:
         return np.full(M, min(np.inf, cap))
@@ -423,8 +429,7 @@ class RiskField:
         if cfg.mode not in ("ground", "aerial"):
             raise InputError(f"RiskConfig.mode is {cfg.mode!r}; use 'ground' or 'aerial'")
         k_factor(cfg.epsilon)  # validates epsilon
-        if not cfg.bucket_size > 0:
-            raise ConfigError(f"risk.bucket_size must be > 0 metres, got {cfg.bucket_size}")
+        _bucket_size(cfg)  # validates it
         if not (np.isfinite(cfg.min_opacity) and np.isfinite(cfg.ground_ignore_below)):
             raise ConfigError("risk.min_opacity and risk.ground_ignore_below must be finite")
         self.cfg = cfg
