@@ -478,7 +478,7 @@ def render_gaussians_gsplat(
 def map_background(gmap, cfg: RenderConfig):
     """The colour shown where no splat is: the map's own (estimated by the mapper), else the
     RenderConfig's. [3] tensor or a 3-sequence, RGB in [0, 1]."""
-    return gmap.background if getattr(gmap, "background", None) is not None else cfg.background
+    return gmap.background if gmap.background is not None else cfg.background
 
 
 def render_map(gmap, camera: PinholeCamera, X_WC, cfg: RenderConfig | None = None) -> RenderOutput:

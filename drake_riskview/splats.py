@@ -310,22 +310,9 @@ def save_ply(gmap: GaussianMap, path: str | os.PathLike) -> None:
 _BACKGROUND_COMMENT = "comment background "  # PLY header line: the map's background RGB
 
 
-def _header_background(header: bytes, path) -> list[float] | None:
-    """The background RGB of a `_BACKGROUND_COMMENT` line in a PLY header, or None."""
-    for line in header.decode("ascii", errors="replace").splitlines():
-        if line.startswith(_BACKGROUND_COMMENT):
-            try:
-                rgb = [float(v) for v in line[len(_BACKGROUND_COMMENT):].split()]
-            except ValueError:
-                rgb = []
-            if len(rgb) != 3 or not all(math.isfinite(v) for v in rgb):
-                raise MapFileError(f"{path}: malformed header line {line!r} (want 3 RGB values)")
-            return rgb
-    return None
-
-
-def _parse_header(raw: bytes, path) -> tuple[str, int, list[tuple[str, str]], int]:
-    """(format, vertex count, [(name, numpy type)], body offset) of a PLY header."""
+def _parse_header(raw: bytes, path) -> tuple[str, int, list[tuple[str, str]], int, list[float] | None]:
+    """(format, vertex count, [(name, numpy type)], body offset, background RGB of a
+    `_BACKGROUND_COMMENT` line or None) of a PLY header."""
     if not raw.startswith(b"ply"):
         raise MapFileError(f"{path} is not a PLY file (it does not start with 'ply')")
     end = raw.find(b"end_header")
@@ -335,9 +322,16 @@ def _parse_header(raw: bytes, path) -> tuple[str, int, list[tuple[str, str]], in
     if nl < 0:
         raise MapFileError(f"{path}: PLY header is truncated after 'end_header'")
     lines = raw[:end].decode("ascii", errors="replace").replace("\r", "").split("\n")
-    fmt, count, props, current, first = None, None, [], None, None
+    fmt, count, props, current, first, background = None, None, [], None, None, None
     for line in lines[1:]:
         tok = line.split()
+        if line.startswith(_BACKGROUND_COMMENT):
+            try:
+                background = [float(v) for v in tok[2:]]
+            except ValueError:
+                background = []
+            if len(background) != 3 or not all(math.isfinite(v) for v in background):
+                raise MapFileError(f"{path}: malformed header line {line!r} (want 3 RGB values)")
         if not tok or tok[0] in ("comment", "obj_info"):
             continue
         if tok[0] == "format" and len(tok) >= 2:
@@ -361,7 +355,7 @@ def _parse_header(raw: bytes, path) -> tuple[str, int, list[tuple[str, str]], in
         raise MapFileError(f"{path}: PLY file has no 'element vertex' (not a splat map)")
     if first != "vertex":
         raise MapFileError(f"{path}: the vertex element must come first in a splat .ply")
-    return fmt, count, props, nl + 1
+    return fmt, count, props, nl + 1, background
 
 
 def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> GaussianMap:
@@ -374,7 +368,7 @@ def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> G
     if not path.is_file():
         raise MapFileError(f"splat map file {path} does not exist")
     raw = path.read_bytes()
-    fmt, n, props, offset = _parse_header(raw, path)
+    fmt, n, props, offset, background = _parse_header(raw, path)
     names = [p for p, _ in props]
     if len(set(names)) != len(names):
         raise MapFileError(f"{path}: duplicate vertex property names")
@@ -427,7 +421,7 @@ def load_ply(path: str | os.PathLike, *, dtype=torch.float32, device="cpu") -> G
         scales = np.repeat(scales, 3, 1)
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device=device, dtype=dtype)
     return GaussianMap(t(means), t(scales), t(opac), t(sh0), t(sh_rest), None if quats is None else t(quats),
-                       background=_header_background(raw[:offset], path))
+                       background=background)
 
 
 __all__ = ["PRIOR_KEYS", "SH_C0", "GaussianMap", "load_ply", "random_room_map", "rgb_to_sh0", "save_ply"]
