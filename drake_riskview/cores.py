@@ -205,7 +205,10 @@ def _snapshot(handle: MapHandle, scenario: Scenario, grid2: GridSpec, alpha: np.
               region, local, evaluated: int) -> RiskSnapshot:
     """The RiskSnapshot of α [grid2.shape] metres: its safe set and observed-free mask."""
     body_z = (scenario.robot.body_z_min, scenario.robot.body_z_max)
+    from drake_riskview.planning import safe_threshold
+
     return RiskSnapshot(grid=grid2, alpha=alpha, safe=safe_grid(alpha, handle.observed, scenario, grid2),
+                        threshold=safe_threshold(scenario.planning, scenario.robot.radius),
                         observed_free=observed_free_2d(handle.observed, grid2, body_z),
                         map_version=handle.version, capture_count=handle.capture_count,
                         field=field, region=region, local=local, evaluated=int(evaluated))

@@ -184,7 +184,9 @@ def plan_on_map(gmap, scenario: Scenario, start, goal, waypoints=()) -> MapPlan:
     names = ["start"] + [f"waypoint {i + 1}" for i in range(len(targets) - 2)] + ["goal"]
     check_inside(targets, grid2, names)
     safe = safe_grid(rf.values, None, scenario, grid2)
-    risk = RiskSnapshot(grid=grid2, alpha=rf.values, safe=safe, observed_free=None, map_version=0,
+    risk = RiskSnapshot(grid=grid2, alpha=rf.values, safe=safe,
+                        threshold=planning.safe_threshold(scenario.planning, scenario.robot.radius),
+                        observed_free=None, map_version=0,
                         capture_count=0, field=rf)
     cfg = scenario.planning
     path, subgoals, segments = [targets[0]], [], []

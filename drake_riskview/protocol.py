@@ -154,7 +154,9 @@ class RiskSnapshot:
       planning grid (the whole grid when `region` is None).
     alpha: [grid.shape] metres, AV@R risk field (low = risky; capped at `risk.alpha_cap`;
       -inf where never evaluated).
-    safe: [grid.shape] bool, alpha >= gamma and (if unknown is unsafe) observed free.
+    safe: [grid.shape] bool, alpha >= threshold and (if unknown is unsafe) observed free.
+    threshold: metres, the α a cell needs to be safe (`planning.safe_threshold`); every rule
+      that compares α with γ on this snapshot (exploration's unknown cells) reads it here.
     observed_free: [grid.shape] bool, cells that depth rays have observed as free (or None).
     map_version / capture_count: the map state this was computed from.
     field: point queries `.at(points [M, 2]) -> [M]` over `grid` (a `risk_local.BoxField` or a
@@ -169,6 +171,7 @@ class RiskSnapshot:
     grid: Any
     alpha: np.ndarray
     safe: np.ndarray
+    threshold: float
     observed_free: np.ndarray | None
     map_version: int
     capture_count: int

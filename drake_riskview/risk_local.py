@@ -36,6 +36,7 @@ from drake_riskview.avar import k_factor
 from drake_riskview.config import PlanningConfig, RiskConfig
 from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
+from drake_riskview.planning import safe_threshold
 from drake_riskview.risk_field import (
     SplatSet,
     _check_splats,
@@ -50,11 +51,12 @@ from drake_riskview.risk_field import (
 _STALE_TOLERANCE = 1e-9
 
 
-def alpha_cap_lower_bound(planning: PlanningConfig, grid_spacing: float, risk_vmax: float) -> float:
+def alpha_cap_lower_bound(planning: PlanningConfig, grid_spacing: float, risk_vmax: float,
+                          robot_radius: float | None = None) -> float:
     """The smallest cap on α (metres) that keeps what the loop reads from α, the max of:
 
-    - the safe set's γ (planning.gamma, which holds the robot's radius and margin): a capped
-      vertex stays safe;
+    - the safe set's threshold (`planning.safe_threshold`: γ, or the robot's radius (metres)
+      + γ when γ is a margin beyond the body): a capped vertex stays safe;
     - ln(β₁ / h) / β₂, where the forward mask's radius r = β₁ exp(−β₂ α) falls below one grid
       spacing h: above it the ball is below the grid's resolution, capped or not;
     - `risk_vmax` (VizConfig / FigureConfig): the colours saturate above it.
@@ -65,7 +67,7 @@ def alpha_cap_lower_bound(planning: PlanningConfig, grid_spacing: float, risk_vm
         raise ConfigError(f"need grid_spacing > 0 and planning.mask_beta1 > 0, got {grid_spacing} and "
                           f"{planning.mask_beta1}")
     mask = math.log(planning.mask_beta1 / grid_spacing) / planning.mask_beta2 if planning.mask_beta2 > 0 else 0.0
-    return float(max(planning.gamma, mask, risk_vmax, 0.0))
+    return float(max(safe_threshold(planning, robot_radius), mask, risk_vmax, 0.0))
 
 
 def splat_rows(splats: SplatSet) -> np.ndarray:

@@ -184,7 +184,7 @@ def _frontier_move(s: SupervisorState, *, p, goal, risk: RiskSnapshot, plan_fn: 
     A frontier the planner cannot reach joins `s.visited`. Mutates s."""
     while True:
         f = select_frontier(risk.safe, _observed(risk), risk.alpha, risk.grid, p, goal,
-                            gamma=planning.gamma, connectivity=planning.connectivity,
+                            gamma=risk.threshold, connectivity=planning.connectivity,
                             reach=loop.frontier_reach, visited=s.visited,
                             visited_radius=loop.explore_visited_radius)
         if f is None:
@@ -207,7 +207,7 @@ def _escape(risk: RiskSnapshot, p: np.ndarray, planning: PlanningConfig) -> Loca
     as local waypoints; None when the planner can start from the robot's cell or no way out
     exists."""
     cells = escape_path(risk.safe, _observed(risk), risk.alpha, risk.grid, p, planning.connectivity,
-                        planning.gamma)
+                        risk.threshold)
     if cells is None or len(cells) < 2:
         return None
     path = local_waypoints(cells, risk.safe, risk.grid, planning.waypoint_spacing)

@@ -171,7 +171,7 @@ def _corridor(seen_to: float, *, gap: bool = True, captures: int = 1) -> RiskSna
         wall &= xy[..., 1] < 2.0
     alpha = np.where(wall, 0.05, 2.0)
     observed = (xy[..., 0] <= seen_to) & ~wall
-    return RiskSnapshot(grid=GRID, alpha=alpha, safe=observed.copy(), observed_free=observed,
+    return RiskSnapshot(grid=GRID, alpha=alpha, safe=observed.copy(), threshold=0.3, observed_free=observed,
                         map_version=captures, capture_count=captures)
 
 
@@ -229,6 +229,17 @@ def test_supervisor_stops_with_no_reachable_frontier_when_the_goal_is_enclosed()
     assert "waypoint 1 [9.0, 0.5]" in s.reason
 
 
+def test_supervisor_reads_the_snapshots_safe_threshold_not_raw_gamma():
+    reference = [[0.5, 0.5], [9.0, 0.5]]
+    # The snapshot's threshold is 0.3 m (e.g. radius + gamma under the paper's body reading):
+    # the wall cells (alpha 0.05) are mapped, not unknown, whatever planning.gamma says. Read
+    # raw, gamma = 0.01 would make them unknown and every cell before the wall a frontier.
+    s, _ = _drive(reference, lambda x, c: _corridor(WALL_X, gap=False, captures=c),
+                  LoopConfig(seed_views=2), PlanningConfig(gamma=0.01))
+    assert s.phase == SupervisorPhase.UNREACHABLE and "no reachable frontier" in s.reason, s.reason
+    assert not any("frontier move" in e for _, e in s.events), s.events
+
+
 def test_supervisor_names_the_exploration_budget_when_it_runs_out():
     reference = [[0.5, 0.5], [9.0, 0.5]]
     loop = LoopConfig(seed_views=2, max_explorations=1)
@@ -264,7 +275,7 @@ def test_supervisor_standing_in_the_unsafe_set_first_leaves_it():
     near = np.linalg.norm(xy - [2.0, 0.0], axis=-1)
     alpha = np.where(near < 1.0, near * 0.5, alpha)
     safe = risk.observed_free & (alpha >= 0.3)
-    risk = RiskSnapshot(grid=GRID, alpha=alpha, safe=safe, observed_free=risk.observed_free,
+    risk = RiskSnapshot(grid=GRID, alpha=alpha, safe=safe, threshold=0.3, observed_free=risk.observed_free,
                         map_version=3, capture_count=3)
     last = PlanSnapshot(plan_id=4, kind=PlanKind.PATH, path=np.array([[2.0, 0.5]]), segment=1)
     s = SupervisorState(plan=last, next_id=5)

@@ -55,7 +55,7 @@ REFERENCE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
 def _snapshot(captures, safe_value=True, shape=(5, 4)):
     grid = GridSpec((0.0, 0.0), 0.5, shape)
     return RiskSnapshot(grid=grid, alpha=np.ones(shape), safe=np.full(shape, safe_value),
-                        observed_free=None, map_version=captures, capture_count=captures)
+                        threshold=PlanningConfig().gamma, observed_free=None, map_version=captures, capture_count=captures)
 
 
 def _step(s, plan_fn, pose, risk, progress, loop=None, planning=None):

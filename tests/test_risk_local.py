@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from drake_riskview.config import PlanningConfig, RiskConfig, Scenario
+from drake_riskview.config import PlanningConfig, RiskConfig, Scenario, load_scenario
 from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.figures import FigureConfig
 from drake_riskview.grid import GridSpec
@@ -177,6 +177,12 @@ def test_default_cap_is_at_least_what_the_readers_of_alpha_need():
     b = alpha_cap_lower_bound(p, 0.1, 0.0)
     assert p.mask_beta1 * np.exp(-p.mask_beta2 * b) == pytest.approx(0.1)
     assert alpha_cap_lower_bound(dataclasses.replace(p, gamma=5.0), 0.1, 0.0) == 5.0
+    # Under the paper's reading (gamma a margin beyond the body) the threshold is radius + gamma.
+    body = dataclasses.replace(p, gamma=4.0, gamma_reference="body")
+    assert alpha_cap_lower_bound(body, 0.1, 0.0, robot_radius=1.0) == 5.0
+    paper = load_scenario("default_apartment", preset="paper")
+    assert paper.risk.alpha_cap >= alpha_cap_lower_bound(paper.planning, paper.risk.grid_spacing, vmax,
+                                                         robot_radius=paper.robot.radius)
 
 
 def test_capped_alpha_ties_give_the_proxy_subgoal_nearest_the_goal():

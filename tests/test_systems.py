@@ -132,7 +132,7 @@ def test_splat_mapper_skips_a_frame_with_nothing_to_map():
 def _snapshot(version, captures=None, shape=(5, 4)):
     grid = GridSpec((0.0, 0.0), 0.5, shape)
     alpha = np.full(shape, float(version))
-    return RiskSnapshot(grid=grid, alpha=alpha, safe=alpha >= 1.0, observed_free=None,
+    return RiskSnapshot(grid=grid, alpha=alpha, safe=alpha >= 1.0, threshold=1.0, observed_free=None,
                         map_version=version,
                         capture_count=version if captures is None else captures)
 
