@@ -5,12 +5,15 @@ H[θ] = Σ_pixels [ Σ_{c ∈ R,G,B} (∂C_pc/∂θ)² + depth_weight · (∂D_p
 — the sum over pixels of *squared per-pixel* gradients, not the square of the summed gradient
 (`naive_squared_sum`, which plain ``backward()`` gives and which is badly wrong for means).
 
-How: a pixel depends on splat i only through its one (pixel, splat) pair. The
-renderer's `PairCapture` hook gives each pair its own copy of the splat's projected features
-q = (mean2d, conic, opacity, colour, depth); one backward pass per output channel yields
-∂C_p/∂q_pair for every pair at once. Colour and opacity are features themselves; for means and
-log-scales the pair gradient is chained through the per-splat projection Jacobian ∂q_i/∂θ_i
-(6 cheap backward passes through the projection), then squared and summed per splat.
+How: a pixel depends on splat i only through its one (pixel, splat) pair, so the gradient
+of pixel p w.r.t. splat i is the gradient w.r.t. that pair's copy of the splat's projected
+features q = (mean2d, conic, opacity, colour, depth). Colour and opacity are features
+themselves; for means and log-scales the pair gradient is chained through the per-splat
+projection Jacobian ∂q_i/∂θ_i (6 cheap backward passes through the projection), then squared
+and summed per splat. On the CPU without a graph this runs as one compiled pass over the pairs
+(`composite_cpu.fisher_pairs`); with ``create_graph`` (∂Fisher/∂X_WC) it runs in torch ops: the
+renderer's `PairCapture` hook gives each pair its own feature copy and one backward pass per
+output channel yields ∂C_p/∂q_pair for every pair at once.
 
 Parameter blocks (keys as `GaussianMap.fisher_prior`): ``means`` [N, 3] (metres),
 ``opacities`` [N, 1] (w.r.t. the activated opacity in (0, 1)), ``colors`` [N, 3] (activated
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import torch
 
+from drake_riskview import composite_cpu
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
@@ -32,12 +36,14 @@ from drake_riskview.render import (
     FEAT_MEAN2D,
     FEAT_OPACITY,
     PairCapture,
+    _enumerate_pairs,
     _gather_rows,
     _scatter_rows,
     map_background,
     project_gaussians,
     rasterize_projected,
     render_gaussians,
+    splat_features,
 )
 from drake_riskview.splats import GaussianMap
 
@@ -83,6 +89,8 @@ def fisher_diagonal(
 
     Returns {key: [N, d]} for the keys of `param_set`. With ``create_graph=True`` the result is
     differentiable w.r.t. ``X_WC`` (for ∂EIG/∂yaw); the map's own tensors are constants here.
+    Without it, on the CPU, the per-pair chain rule runs in one compiled pass
+    (`composite_cpu.fisher_pairs`); with it, in torch ops (`_per_splat_torch`).
     """
     keys = _keys(param_set)
     cw = _channel_weights(depth_weight)
@@ -96,63 +104,87 @@ def fisher_diagonal(
     log_scales = gmap.log_scales.detach().requires_grad_("log_scales" in keys)
     quats = None if gmap.quats is None else gmap.quats.detach()
     opac, colors = gmap.opacities().detach(), gmap.colors().detach()
+    bg = torch.as_tensor(map_background(gmap, cfg), dtype=dtype, device=dev)
     with torch.enable_grad():
         proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d)
-        n = proj.index.shape[0]
-        if n == 0:
+        if proj.index.shape[0] == 0:
             return out
-        cap = PairCapture(detach=not create_graph)
-        bg = torch.as_tensor(map_background(gmap, cfg), dtype=dtype, device=dev)
-        rgb, depth, _ = rasterize_projected(
-            proj, opac[proj.index], colors[proj.index], camera, background=bg,
-            sigma_extent=cfg.sigma_extent, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
-            capture=cap,
-        )
-        if cap.sid.shape[0] == 0:
-            return out
-        # Per-splat projection Jacobian of the geometric features: jac [n, 6, 3 (+ S)].
-        geo = torch.cat([proj.mean2d, proj.conic, proj.depth[:, None]], 1)  # [n, 6]
-        thetas = [means] + ([log_scales] if "log_scales" in keys else [])
-        rows = []
-        for a in range(geo.shape[1]):
-            gs = torch.autograd.grad(geo[:, a].sum(), thetas, retain_graph=True,
-                                     create_graph=create_graph, allow_unused=True)
-            gs = [torch.zeros_like(t) if g is None else g for g, t in zip(gs, thetas)]
-            rows.append(torch.cat([g[proj.index] for g in gs], 1))
-        jac = torch.stack(rows, 1)  # [n, 6, 3 + S]
-        # Per-pair chain rule, feature-major: g_θk = Σ_a g_a J[sid, a, k], with the Jacobian
-        # entries gathered per pair once (1-D gathers, reused for all channels).
-        sid = cap.sid
-        n_theta = jac.shape[2]
-        jac_rows_p = _gather_rows(jac.reshape(n, -1).T.contiguous(), sid).unbind(0)  # 6·(3+S) × [M]
-        rows = None  # per pair: squared gradients of (θ..., opacity, colour) summed over channels
-        for ch, weight in enumerate(cw):
-            if weight == 0.0:
-                continue
-            (gp,) = torch.autograd.grad(
-                (rgb, depth), cap.feats, grad_outputs=_grad_outputs(rgb, depth, ch),
-                retain_graph=True, create_graph=create_graph,
-            )  # [FEAT_DIM, M]: pixel gradient of channel ch w.r.t. each pair's features
-            gp_rows = gp.unbind(0)  # one UnbindBackward, not a SelectBackward per row
-            g_theta = []
-            for k in range(n_theta):
-                t = None
-                for a, c in enumerate(_GEO_COLS):
-                    term = gp_rows[c] * jac_rows_p[a * n_theta + k]
-                    t = term if t is None else t + term
-                g_theta.append(t)
-            sq = torch.stack(g_theta + [gp_rows[FEAT_OPACITY.start]] + [gp_rows[FEAT_COLOR.start + i] for i in range(3)], 0)
-            sq = sq * sq if weight == 1.0 else weight * sq * sq
-            rows = sq if rows is None else rows + sq
-        per_splat = _scatter_rows(rows, sid, n).T  # [n, 3 + S + 4]
-        acc = {"means": per_splat[:, :3], "opacities": per_splat[:, n_theta: n_theta + 1]}
-        if "colors" in keys:
-            acc["colors"] = per_splat[:, n_theta + 1:]
-        if "log_scales" in keys:
-            acc["log_scales"] = per_splat[:, 3:n_theta]
+        jac = _projection_jacobian(proj, [means] + ([log_scales] if "log_scales" in keys else []),
+                                   create_graph)
+        o, c = opac[proj.index], colors[proj.index]
+        if create_graph or dev.type != "cpu":
+            per_splat = _per_splat_torch(proj, o, c, jac, camera, bg, cw, cfg, create_graph)
+        else:
+            per_splat = _per_splat_compiled(proj, o, c, jac, camera, bg, cw, cfg)
+    if per_splat is None:
+        return out
+    n_theta = jac.shape[2]
+    acc = {"means": per_splat[:, :3], "opacities": per_splat[:, n_theta: n_theta + 1],
+           "colors": per_splat[:, n_theta + 1:], "log_scales": per_splat[:, 3:n_theta]}
     for k in keys:
         out[k] = out[k].index_add(0, proj.index, acc[k])
     return out
+
+
+def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -> torch.Tensor:
+    """[n, 6, nθ] ∂(mean2d, conic, depth)/∂θ per projected splat, θ the columns of `thetas`
+    (means [N, 3], then log-scales [N, S] when given): 6 backward passes through the projection."""
+    geo = torch.cat([proj.mean2d, proj.conic, proj.depth[:, None]], 1)  # [n, 6]
+    rows = []
+    for a in range(geo.shape[1]):
+        gs = torch.autograd.grad(geo[:, a].sum(), thetas, retain_graph=True,
+                                 create_graph=create_graph, allow_unused=True)
+        gs = [torch.zeros_like(t) if g is None else g for g, t in zip(gs, thetas)]
+        rows.append(torch.cat([g[proj.index] for g in gs], 1))
+    return torch.stack(rows, 1)
+
+
+def _per_splat_compiled(proj, opac, colors, jac, camera, bg, cw, cfg) -> torch.Tensor:
+    """[n, nθ + 4] (θ..., opacity, colour) Fisher per projected splat, compiled (no graph)."""
+    rules = (cfg.sigma_extent, cfg.min_alpha, cfg.max_alpha)
+    sid, offsets = _enumerate_pairs(proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(),
+                                    opac, camera.height, camera.width, *rules)
+    feats = splat_features(proj, opac, colors).detach()
+    H = composite_cpu.fisher_pairs(feats.numpy(), sid.numpy(), offsets.numpy(), jac.detach().numpy(),
+                                   bg.detach().numpy(), cw, camera.width, *rules)
+    return torch.from_numpy(H).to(feats.dtype)
+
+
+def _per_splat_torch(proj, opac, colors, jac, camera, bg, cw, cfg, create_graph) -> torch.Tensor | None:
+    """[n, nθ + 4] the same Fisher per projected splat in torch ops (differentiable w.r.t. X_WC
+    with create_graph): per-pair pixel gradients from `PairCapture`, one backward per channel;
+    None when no pair is in view."""
+    cap = PairCapture(detach=not create_graph)
+    rgb, depth, _ = rasterize_projected(
+        proj, opac, colors, camera, background=bg,
+        sigma_extent=cfg.sigma_extent, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha, capture=cap,
+    )
+    if cap.sid.shape[0] == 0:
+        return None
+    # Per-pair chain rule, feature-major: g_θk = Σ_a g_a J[sid, a, k], with the Jacobian
+    # entries gathered per pair once (1-D gathers, reused for all channels).
+    n, n_theta = jac.shape[0], jac.shape[2]
+    jac_rows_p = _gather_rows(jac.reshape(n, -1).T.contiguous(), cap.sid).unbind(0)  # 6·nθ × [M]
+    rows = None  # per pair: squared gradients of (θ..., opacity, colour) summed over channels
+    for ch, weight in enumerate(cw):
+        if weight == 0.0:
+            continue
+        (gp,) = torch.autograd.grad(
+            (rgb, depth), cap.feats, grad_outputs=_grad_outputs(rgb, depth, ch),
+            retain_graph=True, create_graph=create_graph,
+        )  # [FEAT_DIM, M]: pixel gradient of channel ch w.r.t. each pair's features
+        gp_rows = gp.unbind(0)  # one UnbindBackward, not a SelectBackward per row
+        g_theta = []
+        for k in range(n_theta):
+            t = None
+            for a, c in enumerate(_GEO_COLS):
+                term = gp_rows[c] * jac_rows_p[a * n_theta + k]
+                t = term if t is None else t + term
+            g_theta.append(t)
+        sq = torch.stack(g_theta + [gp_rows[FEAT_OPACITY.start]] + [gp_rows[FEAT_COLOR.start + i] for i in range(3)], 0)
+        sq = sq * sq if weight == 1.0 else weight * sq * sq
+        rows = sq if rows is None else rows + sq
+    return _scatter_rows(rows, cap.sid, n).T
 
 
 def naive_squared_sum(

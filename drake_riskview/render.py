@@ -3,19 +3,20 @@
 Same contract as `render_dense.py` (its docstring states it once: near culling, EWA projection with
 ``eps2d`` dilation, the k-σ ellipse and ``min_alpha`` rules, front-to-back compositing by camera
 depth, un-normalised expected depth), but sparse: instead of every (pixel, splat) pair it lists only
-the pairs inside each splat's ellipse, vectorised:
+the pairs inside each splat's ellipse:
 
 1. project the splats (``project_gaussians``), sort them by camera depth;
 2. per splat, the ellipse dᵀΣ⁻¹d ≤ r² outside which a pair fails a rule, r² = min(k²,
    2 ln(o / min_alpha)); per pixel row of it the exact column interval (plus a tiny slack);
-3. enumerate those pixels of all splats at once (two repeat_interleaves), stable-sort the pairs
-   by pixel (the depth order survives inside each pixel); pairs that fail the exact rules get
-   α = 0 and so change nothing;
-4. transmittance T = exp(segmented exclusive cumsum of log(1 − α)) (the cumsum in float64, so a
-   long run of pairs does not lose precision in float32), weights w = α T;
-5. composite with per-row 1-D scatter_adds. Per-pair features are kept feature-major
-   [FEAT_DIM, M] (contiguous rows); the compositing has a closed-form backward written in torch
-   ops, so it can itself be differentiated (create_graph, for ∂Fisher/∂X_WC).
+3. enumerate those pixels of all splats, grouped by pixel with a counting sort (the depth
+   order survives inside each pixel); pairs that fail the exact rules get α = 0 and so change
+   nothing;
+4. composite front to back, w = α T, T the product of (1 − α) over the pixel's earlier pairs;
+   on the CPU the forward and the first-order backward are fused compiled kernels
+   (`composite_cpu`, float64 accumulators). Per-pair features are kept feature-major
+   [FEAT_DIM, M] (contiguous rows). The same closed-form backward is also written in torch ops
+   (T = exp of a segmented float64 cumsum of log(1 − α)), so it can itself be differentiated
+   (create_graph, for ∂Fisher/∂X_WC); it is the reference the kernels are tested against.
 
 Gradients flow to every splat tensor and to ``X_WC`` (through p_C and the rotation of Σ).
 ``fisher.py`` uses the internal `PairCapture` hook to get per-(pixel, splat) gradients.
@@ -28,6 +29,7 @@ from typing import NamedTuple
 
 import torch
 
+from drake_riskview import composite_cpu
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RENDER_BACKENDS, RenderConfig, one_of
 from drake_riskview.errors import InputError
@@ -150,53 +152,21 @@ def _enumerate_pairs(
     min_alpha: float,
     max_alpha: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Candidate (pixel, splat) pairs, sorted by pixel then by splat (= depth order).
+    """Candidate (pixel, splat) pairs grouped by pixel, in splat (= depth) order inside each.
 
     A superset (by a tiny slack) of the pairs that pass the contract's rules: per splat, per
-    pixel row of its ellipse dᵀΣ⁻¹d ≤ r², the exact column interval of that row. The caller
-    applies the exact rules. Returns pix [M] (flat v·W + u) and sid [M] (projected row), long.
+    pixel row of its ellipse dᵀΣ⁻¹d ≤ r², the exact column interval of that row
+    (`composite_cpu.enumerate_pairs`, a counting sort). The caller applies the exact rules.
+    Returns sid [M] (projected row of each pair) and offsets [H·W + 1] (pixel p's pairs are
+    sid[offsets[p]:offsets[p+1]]), long, on the inputs' device.
     """
     dev = mean2d.device
-    empty = torch.zeros(0, dtype=torch.long, device=dev)
-    n = mean2d.shape[0]
-    if n == 0 or max_alpha < min_alpha:
-        return empty, empty
-    f64 = torch.float64
-    mx, my = mean2d[:, 0].to(f64), mean2d[:, 1].to(f64)
-    A, B, C = conic.to(f64).unbind(-1)
-    o = opac.to(f64)
-    # Radius² beyond which α < min_alpha, capped by the k-σ rule, plus slack.
-    r2 = torch.clamp(2.0 * torch.log(torch.clamp(o / min_alpha, min=1.0)), max=sigma_extent**2)
-    r2 = r2 * (1.0 + _BOX_SLACK) + _BOX_SLACK
-    ok = (o >= min_alpha) & torch.isfinite(mx) & torch.isfinite(my) & (A > 0) & (C > 0)
-    ry = torch.sqrt(r2 * cov2d[:, 2].to(f64))
-    v0 = torch.ceil(my - ry).clamp(min=0)
-    v1 = torch.floor(my + ry).clamp(max=H - 1)
-    bh = torch.where(ok & (v1 >= v0), v1 - v0 + 1, torch.zeros_like(v0)).long()
-    R = int(bh.sum())
-    if R == 0:
-        return empty, empty
-    rs = torch.repeat_interleave(torch.arange(n, device=dev), bh, output_size=R)  # row -> splat
-    row_start = torch.cumsum(bh, 0) - bh
-    vr = v0[rs] + (torch.arange(R, device=dev) - row_start[rs]).to(f64)
-    dy = vr - my[rs]
-    Ar, Br = A[rs], B[rs]
-    disc = (r2[rs] - (C[rs] - Br * Br / Ar) * dy * dy) / Ar
-    half = torch.sqrt(torch.clamp(disc, min=0.0)) + _BOX_SLACK
-    centre = mx[rs] - Br * dy / Ar
-    u0 = torch.ceil(centre - half).clamp(min=0)
-    u1 = torch.floor(centre + half).clamp(max=W - 1)
-    bw = torch.where((disc >= 0) & (u1 >= u0), u1 - u0 + 1, torch.zeros_like(u0)).long()
-    M = int(bw.sum())
-    if M == 0:
-        return empty, empty
-    start = torch.cumsum(bw, 0) - bw
-    base = vr.long() * W + u0.long() - start
-    pix = torch.repeat_interleave(base, bw, output_size=M) + torch.arange(M, device=dev)
-    sid = torch.repeat_interleave(rs, bw, output_size=M)
-    # Pairs were generated in depth order; a stable sort by pixel keeps it within each pixel.
-    pix, order = torch.sort(pix.int(), stable=True)
-    return pix.long(), sid.index_select(0, order)
+    if mean2d.shape[0] == 0 or max_alpha < min_alpha:
+        offsets = torch.zeros(H * W + 1, dtype=torch.long, device=dev)
+        return offsets[:0], offsets
+    cpu = [t.cpu().to(torch.float64).numpy() for t in (mean2d, cov2d[:, 2], conic, opac)]
+    offsets, sid = composite_cpu.enumerate_pairs(*cpu, H, W, sigma_extent, min_alpha, _BOX_SLACK)
+    return torch.from_numpy(sid).to(dev), torch.from_numpy(offsets).to(dev)
 
 
 def _needs_graph(*ts: torch.Tensor) -> bool:
@@ -282,74 +252,108 @@ def _transmittance(alpha, seg_first):
     return torch.exp((excl - excl.index_select(0, seg_first)).to(alpha.dtype))
 
 
+class _Pairs(NamedTuple):
+    """Pairs grouped by pixel (`_enumerate_pairs`) and the image they composite into."""
+
+    sid: torch.Tensor  # [M] long, the feature column of each pair (arange: features per pair)
+    offsets: torch.Tensor  # [P + 1] long, pixel p's pairs are offsets[p]:offsets[p+1]
+    H: int
+    W: int
+    gathered: bool = False  # True: feats hold one column per pair already (sid = arange(M))
+
+    def pix(self) -> torch.Tensor:
+        """[M] long, the flat pixel index v·W + u of each pair (non-decreasing)."""
+        P = self.H * self.W
+        return torch.repeat_interleave(torch.arange(P, device=self.sid.device), self.offsets.diff(),
+                                       output_size=self.sid.shape[0])
+
+    def per_pair(self) -> "_Pairs":
+        """The same pairs reading features already gathered per pair (sid = arange(M))."""
+        return self._replace(sid=torch.arange(self.sid.shape[0], device=self.sid.device), gathered=True)
+
+
+def _pair_terms(feats, pairs: _Pairs, rules):
+    """(per-pair feats [FEAT_DIM, M], pix [M], α, g, dx, dy, live [M], T [M]) in torch ops."""
+    pix = pairs.pix()
+    pf = feats if pairs.gathered else _GatherRows.apply(feats, pairs.sid)
+    uv = _gather_rows(_pixel_grid(pairs.H, pairs.W, feats.dtype, feats.device), pix)
+    alpha, g, dx, dy, live = _pair_alpha(pf, uv, *rules)
+    return pf, pix, alpha, g, dx, dy, live, _transmittance(alpha, pairs.offsets.index_select(0, pix))
+
+
+def _composite_torch(feats, pairs: _Pairs, rules) -> torch.Tensor:
+    """[5, P] (Σ w c, Σ w z, Σ w) with torch ops: the reference `composite_cpu` is tested against,
+    and the forward on devices other than the CPU."""
+    pf, pix, alpha, _, _, _, _, T = _pair_terms(feats, pairs, rules)
+    w = alpha * T
+    return _scatter_rows(torch.cat([pf[6:10] * w, w[None]], 0), pix, pairs.H * pairs.W)
+
+
+def _composite_backward_torch(feats, pairs: _Pairs, rules, g_out) -> torch.Tensor:
+    """[FEAT_DIM, n] ∂L/∂feats from g_out [5, P], in differentiable torch ops (create_graph)."""
+    pf, pix, alpha, g, dx, dy, live, T = _pair_terms(feats, pairs, rules)
+    w = alpha * T
+    G = _gather_rows(g_out, pix)  # [5, M]
+    fr, Gr = pf.unbind(0), G.unbind(0)
+    f = fr[6] * Gr[0] + fr[7] * Gr[1] + fr[8] * Gr[2] + fr[9] * Gr[3] + Gr[4]  # ∂L/∂w per pair
+    # Σ over later pairs of the same pixel of w f (float64 cumsum, differenced per segment).
+    cwf = torch.cumsum((w * f).to(torch.float64), 0)
+    after = (cwf.index_select(0, pairs.offsets.index_select(0, pix + 1) - 1) - cwf).to(feats.dtype)
+    g_alpha = torch.where(live, T * f - after / (1.0 - alpha), torch.zeros_like(alpha))
+    # α = o g, g = exp(−½ maha), maha = A dx² + 2B dx dy + C dy², d = uv − mean2d.
+    g_maha = -0.5 * g_alpha * alpha
+    t = g_maha * dx
+    gA, gB, gC = t * dx, 2.0 * t * dy, g_maha * dy * dy
+    g_mx = -2.0 * g_maha * (fr[2] * dx + fr[3] * dy)
+    g_my = -2.0 * g_maha * (fr[3] * dx + fr[4] * dy)
+    g_o = g_alpha * g
+    g_pair = torch.stack([g_mx, g_my, gA, gB, gC, g_o] + [w * Gr[k] for k in range(4)], 0)
+    return g_pair if pairs.gathered else _scatter_rows(g_pair, pairs.sid, feats.shape[1])
+
+
 class _RasterizePairs(torch.autograd.Function):
-    """feats [FEAT_DIM, M] of pixel-sorted pairs -> out [5, P] (Σ w c, Σ w z, Σ w), with a
-    closed-form backward. The backward is written in differentiable torch ops on the saved
-    inputs, so it can itself be differentiated (create_graph=True, used by fisher.py)."""
+    """feats [FEAT_DIM, n] and pixel-grouped pairs -> out [5, P] (Σ w c, Σ w z, Σ w). On the CPU
+    the forward and the first-order backward are the compiled `composite_cpu` kernels; a
+    backward that must itself be differentiated (create_graph=True, used by fisher.py) runs the
+    same closed form in torch ops."""
 
     @staticmethod
-    def forward(ctx, feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha):
-        alpha, _, _, _, _ = _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha)
-        w = alpha * _transmittance(alpha, seg_first)
-        vals = torch.empty(5, w.shape[0], dtype=w.dtype, device=w.device)
-        torch.mul(feats[6:10], w, out=vals[:4])
-        vals[4] = w
-        out = _scatter_rows(vals, pix, P)
-        ctx.save_for_backward(feats, uv, pix, seg_first, seg_last)
-        ctx.rules = (sigma_extent, min_alpha, max_alpha)
+    def forward(ctx, feats, pairs: _Pairs, sigma_extent, min_alpha, max_alpha):
+        rules = (sigma_extent, min_alpha, max_alpha)
+        if feats.device.type == "cpu":
+            out = torch.from_numpy(composite_cpu.composite_forward(
+                feats.detach().numpy(), pairs.sid.numpy(), pairs.offsets.numpy(), pairs.W, *rules))
+        else:
+            out = _composite_torch(feats, pairs, rules)
+        ctx.save_for_backward(feats)
+        ctx.pairs, ctx.rules = pairs, rules
         return out
 
     @staticmethod
     def backward(ctx, g_out):  # g_out [5, P]
-        feats, uv, pix, seg_first, seg_last = ctx.saved_tensors
-        alpha, g, dx, dy, live = _pair_alpha(feats, uv, *ctx.rules)
-        T = _transmittance(alpha, seg_first)
-        w = alpha * T
-        G = _gather_rows(g_out, pix)  # [5, M]
-        fr, Gr = feats.unbind(0), G.unbind(0)
-        f = fr[6] * Gr[0] + fr[7] * Gr[1] + fr[8] * Gr[2] + fr[9] * Gr[3] + Gr[4]  # ∂L/∂w per pair
-        # Σ over later pairs of the same pixel of w f (float64 cumsum, differenced per segment).
-        cwf = torch.cumsum((w * f).to(torch.float64), 0)
-        after = (cwf.index_select(0, seg_last) - cwf).to(feats.dtype)
-        g_alpha = torch.where(live, T * f - after / (1.0 - alpha), torch.zeros_like(alpha))
-        # α = o g, g = exp(−½ maha), maha = A dx² + 2B dx dy + C dy², d = uv − mean2d.
-        g_maha = -0.5 * g_alpha * alpha
-        t = g_maha * dx
-        gA, gB, gC = t * dx, 2.0 * t * dy, g_maha * dy * dy
-        g_mx = -2.0 * g_maha * (fr[2] * dx + fr[3] * dy)
-        g_my = -2.0 * g_maha * (fr[3] * dx + fr[4] * dy)
-        g_o = g_alpha * g
-        if torch.is_grad_enabled():
-            g_feats = torch.stack([g_mx, g_my, gA, gB, gC, g_o] + [w * Gr[k] for k in range(4)], 0)
+        (feats,) = ctx.saved_tensors
+        if torch.is_grad_enabled() or feats.device.type != "cpu":
+            g_feats = _composite_backward_torch(feats, ctx.pairs, ctx.rules, g_out)
         else:
-            g_feats = torch.empty_like(feats)
-            for k, row in enumerate((g_mx, g_my, gA, gB, gC, g_o)):
-                g_feats[k] = row
-            torch.mul(G[:4], w, out=g_feats[6:10])
-        return g_feats, None, None, None, None, None, None, None, None
+            g_feats = torch.from_numpy(composite_cpu.composite_backward(
+                feats.detach().numpy(), ctx.pairs.sid.numpy(), ctx.pairs.offsets.numpy(),
+                g_out.detach().numpy(), ctx.pairs.W, *ctx.rules))
+        return g_feats, None, None, None, None
 
 
 def composite_pairs(
-    pix: torch.Tensor,  # [M] long, sorted, flat pixel index
-    feats: torch.Tensor,  # [FEAT_DIM, M] per-pair splat features
-    camera: PinholeCamera,
+    pairs: _Pairs,  # pairs grouped by pixel (`_enumerate_pairs`)
+    feats: torch.Tensor,  # [FEAT_DIM, n] splat features, the columns pairs.sid indexes
     *,
     background: torch.Tensor,  # [3]
     sigma_extent: float,
     min_alpha: float,
     max_alpha: float,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Front-to-back compositing of per-pixel-sorted pairs: flat (rgb [P,3], depth [P], acc [P]).
+    """Front-to-back compositing of per-pixel-grouped pairs: flat (rgb [P,3], depth [P], acc [P]).
 
     Pairs failing the contract's rules get α = 0 (they then change nothing)."""
-    H, W = camera.height, camera.width
-    P = H * W
-    uv = _gather_rows(_pixel_grid(H, W, feats.dtype, feats.device), pix)
-    counts = torch.bincount(pix, minlength=P)
-    ends = torch.cumsum(counts, 0)
-    seg_first = (ends - counts).index_select(0, pix)
-    seg_last = (ends - 1).index_select(0, pix)
-    out = _RasterizePairs.apply(feats, uv, pix, seg_first, seg_last, P, sigma_extent, min_alpha, max_alpha)
+    out = _RasterizePairs.apply(feats, pairs, sigma_extent, min_alpha, max_alpha)
     acc = out[4]
     rgb = out[:3].T + (1.0 - acc)[:, None] * background
     return rgb, out[3], acc
@@ -368,17 +372,21 @@ def rasterize_projected(
     capture: PairCapture | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Composite projected splats; returns flat (rgb [P, 3], depth [P], alpha [P])."""
-    pix, sid = _enumerate_pairs(
+    H, W = camera.height, camera.width
+    sid, offsets = _enumerate_pairs(
         proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(), opacities.detach(),
-        camera.height, camera.width, sigma_extent, min_alpha, max_alpha,
+        H, W, sigma_extent, min_alpha, max_alpha,
     )
-    feats = _GatherRows.apply(splat_features(proj, opacities, colors), sid)  # [FEAT_DIM, M]
+    pairs = _Pairs(sid, offsets, H, W)
+    feats = splat_features(proj, opacities, colors)  # [FEAT_DIM, n]
     if capture is not None:
+        feats = _GatherRows.apply(feats, sid)  # [FEAT_DIM, M], one column per pair
         if capture.detach:
             feats = feats.detach().requires_grad_(True)
-        capture.pix, capture.sid, capture.feats = pix, sid, feats
+        capture.pix, capture.sid, capture.feats = pairs.pix(), sid, feats
+        pairs = pairs.per_pair()
     return composite_pairs(
-        pix, feats, camera, background=background, sigma_extent=sigma_extent,
+        pairs, feats, background=background, sigma_extent=sigma_extent,
         min_alpha=min_alpha, max_alpha=max_alpha,
     )
 

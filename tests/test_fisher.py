@@ -46,11 +46,13 @@ def brute_jacobians(gmap, depth_weight, cfg=None):
 
 @pytest.mark.parametrize("kind", ["iso", "axis", "rot"])
 @pytest.mark.parametrize("depth_weight", [1.0, 0.3])
-def test_matches_brute_force_jacobian(kind, depth_weight):
+@pytest.mark.parametrize("create_graph", [False, True])  # compiled chain rule / torch ops
+def test_matches_brute_force_jacobian(kind, depth_weight, create_graph):
     gmap = tiny_map(kind)
     J = brute_jacobians(gmap, depth_weight)
-    full = fisher_diagonal(gmap, CAM, X0, param_set="full", depth_weight=depth_weight)
-    fast = fisher_diagonal(gmap, CAM, X0, param_set="fast", depth_weight=depth_weight)
+    kw = {"depth_weight": depth_weight, "create_graph": create_graph}
+    full = {k: v.detach() for k, v in fisher_diagonal(gmap, CAM, X0, param_set="full", **kw).items()}
+    fast = {k: v.detach() for k, v in fisher_diagonal(gmap, CAM, X0, param_set="fast", **kw).items()}
     assert set(full) == set(NAMES) and set(fast) == {"means", "opacities"}
     for k in NAMES:
         ref = (J[k] ** 2).sum(0)  # Σ over pixels and channels of squared per-pixel gradients

@@ -207,6 +207,66 @@ def test_gradients_match_dense_and_finite_differences(kind):
             assert abs(fd - an) <= 1e-6 * max(1.0, abs(an.item())), (j, fd.item(), an.item())
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_compiled_compositing_equals_the_torch_ops(dtype):
+    """The compiled forward and first-order backward (composite_cpu) against the same closed
+    form in torch ops (render._composite_torch / _composite_backward_torch), on the pairs of a
+    random scene with overlapping splats and a random output gradient."""
+    from drake_riskview import composite_cpu
+    from drake_riskview.render import (_composite_backward_torch, _composite_torch, _enumerate_pairs,
+                                       _Pairs, splat_features)
+
+    means, scales, _, opac, colors = [None if a is None else a.to(dtype) for a in scene(n=60, seed=11)]
+    proj = project_gaussians(means, scales, None, CAM, X0.to(dtype), 0.3)
+    rules = (3.0, 1.0 / 255.0, 0.99)
+    sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
+                                    CAM.height, CAM.width, *rules)
+    pairs = _Pairs(sid, offsets, CAM.height, CAM.width)
+    feats = splat_features(proj, opac[proj.index], colors[proj.index])
+    assert sid.shape[0] > 5 * CAM.height * CAM.width  # pixels hold several pairs each
+    tol = 1e-10 if dtype == F64 else 1e-5
+    g_out = torch.randn(5, CAM.height * CAM.width, generator=torch.Generator().manual_seed(3), dtype=dtype)
+    # Splat features read through sid, and the same features gathered per pair (fisher.py's case).
+    for f, prs in ((feats, pairs), (feats[:, sid].contiguous(), pairs.per_pair())):
+        args = (f.numpy(), prs.sid.numpy(), prs.offsets.numpy())
+        got = composite_cpu.composite_forward(*args, CAM.width, *rules)
+        want = _composite_torch(f, prs, rules)
+        assert (torch.from_numpy(got) - want).abs().max() <= tol * want.abs().max()
+        got = composite_cpu.composite_backward(*args, g_out.numpy(), CAM.width, *rules)
+        want = _composite_backward_torch(f, prs, rules, g_out)
+        assert tuple(got.shape) == tuple(f.shape) and want.abs().max() > 0
+        for k in range(want.shape[0]):  # each feature row against its own scale
+            err = (torch.from_numpy(got[k]) - want[k]).abs().max()
+            assert err <= tol * max(want[k].abs().max(), 1e-12), (k, err)
+
+
+def test_pairs_are_grouped_by_pixel_in_depth_order_and_hold_every_rule_passing_pair():
+    """_enumerate_pairs against brute force over all (pixel, splat) pairs: every pair passing
+    the contract's rules is listed, once, at its pixel, in splat (= depth) order."""
+    from drake_riskview.render import _enumerate_pairs, _Pairs
+
+    means, scales, _, opac, _ = scene(n=50, seed=12)
+    proj = project_gaussians(means, scales, None, CAM, X0, 0.3)
+    o = opac[proj.index]
+    ext, min_alpha = 3.0, 1.0 / 255.0
+    sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, o, CAM.height, CAM.width,
+                                    ext, min_alpha, 0.99)
+    pix = _Pairs(sid, offsets, CAM.height, CAM.width).pix()
+    assert torch.equal(offsets.diff(), torch.bincount(pix, minlength=CAM.height * CAM.width))
+    listed = set(zip(pix.tolist(), sid.tolist()))
+    assert len(listed) == pix.shape[0]
+    for p in range(CAM.height * CAM.width):
+        s = sid[offsets[p]:offsets[p + 1]]
+        assert torch.all(s.diff() > 0), p
+    v, u = torch.meshgrid(torch.arange(CAM.height, dtype=F64), torch.arange(CAM.width, dtype=F64), indexing="ij")
+    d = torch.stack([u.reshape(-1), v.reshape(-1)], -1)[:, None, :] - proj.mean2d[None]  # [P, n, 2]
+    A, B, C = proj.conic.unbind(-1)
+    maha = A * d[..., 0] ** 2 + 2 * B * d[..., 0] * d[..., 1] + C * d[..., 1] ** 2
+    passing = (maha <= ext**2) & (o * torch.exp(-0.5 * maha) >= min_alpha)
+    assert passing.sum() > 100
+    assert set(map(tuple, torch.nonzero(passing).tolist())) <= listed
+
+
 def test_gradient_wrt_yaw_matches_finite_difference():
     means, scales, _, opac, colors = scene(n=40, seed=8)
 

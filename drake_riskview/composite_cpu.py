@@ -1,0 +1,273 @@
+"""Compiled (numba) CPU kernels for the rasterizer's pair enumeration and compositing.
+
+The rules are `render.py`'s (and `render_dense.py`'s contract): a (pixel, splat) pair counts
+when dᵀΣ⁻¹d ≤ k² and α = min(max_alpha, o·exp(−½ dᵀΣ⁻¹d)) ≥ min_alpha; pairs are composited
+front to back, w = α T. These kernels compute the same numbers as the torch ops in
+`render.py`, fused into one pass per pixel (no per-pair temporaries), with float64 accumulators:
+
+- `enumerate_pairs`: the candidate pairs of every splat's ellipse as a counting sort by pixel
+  (stable: the depth order survives inside each pixel);
+- `composite_forward`: Σ w c, Σ w z, Σ w per pixel, reading each pair's splat features through
+  its splat row (no per-pair copy);
+- `composite_backward`: the first-order gradient of a loss w.r.t. the splat features, summed
+  over each splat's pairs (the 3DGS backward: ∂L/∂α from the weights after each pair,
+  recovered from the pixel's total).
+
+Only first-order: a backward that must itself be differentiated (create_graph) uses the torch ops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# Feature rows (render.FEAT_*): 0-1 mean2d (u, v) pixels, 2-4 conic (A, B, C), 5 opacity,
+# 6-8 colour, 9 depth metres.
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_bounds(my, cyy, r2, H):
+    """(v0, v1) the pixel rows of an ellipse of variance cyy around my (empty when v1 < v0)."""
+    ry = math.sqrt(r2 * cyy)
+    return max(math.ceil(my - ry), 0.0), min(math.floor(my + ry), H - 1.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _col_bounds(mx, A, B, C, dy, r2, W, slack):
+    """(u0, u1) the pixel columns of the ellipse's row at offset dy (empty when u1 < u0)."""
+    disc = (r2 - (C - B * B / A) * dy * dy) / A
+    if disc < 0.0:
+        return 1.0, 0.0
+    half = math.sqrt(disc) + slack
+    centre = mx - B * dy / A
+    return max(math.ceil(centre - half), 0.0), min(math.floor(centre + half), W - 1.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, counts, offsets, sid):
+    """Walk every splat's ellipse rows and columns in splat order. Counting pass (sid empty):
+    counts[pix] += 1. Filling pass: sid[offsets[pix]++] = splat."""
+    fill = sid.shape[0] > 0
+    for s in range(mean2d.shape[0]):
+        o, A, B, C = float(opac[s]), float(conic[s, 0]), float(conic[s, 1]), float(conic[s, 2])
+        mx, my = float(mean2d[s, 0]), float(mean2d[s, 1])
+        if not (o >= min_alpha and math.isfinite(mx) and math.isfinite(my) and A > 0.0 and C > 0.0):
+            continue
+        r2 = min(2.0 * math.log(max(o / min_alpha, 1.0)), ext2) * (1.0 + slack) + slack
+        v0, v1 = _row_bounds(my, float(cov_yy[s]), r2, H)
+        for vi in range(int(v0), int(v1) + 1):
+            u0, u1 = _col_bounds(mx, A, B, C, vi - my, r2, W, slack)
+            for ui in range(int(u0), int(u1) + 1):
+                p = vi * W + ui
+                if fill:
+                    sid[offsets[p]] = s
+                    offsets[p] += 1
+                else:
+                    counts[p] += 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _enumerate_kernel(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack):
+    P = H * W
+    counts = np.zeros(P, np.int64)
+    _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, counts, counts,
+                 np.zeros(0, np.int64))
+    offsets = np.zeros(P + 1, np.int64)
+    offsets[1:] = np.cumsum(counts)
+    sid = np.empty(offsets[P], np.int64)
+    cursor = offsets[:P].copy()
+    _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, counts, cursor, sid)
+    return offsets, sid
+
+
+def enumerate_pairs(
+    mean2d: np.ndarray,  # [n, 2] pixels (u, v), in depth order
+    cov_yy: np.ndarray,  # [n] pixels², Σ2D's yy entry
+    conic: np.ndarray,  # [n, 3] (A, B, C) of Σ2D⁻¹
+    opac: np.ndarray,  # [n] opacity
+    H: int, W: int, sigma_extent: float, min_alpha: float, slack: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets [H·W + 1], sid [M]) int64: the pairs of pixel p are sid[offsets[p]:offsets[p+1]],
+    in splat (= depth) order. The same superset of the rule-passing pairs as
+    `render._enumerate_pairs` (exact column interval per ellipse row, plus `slack`)."""
+    return _enumerate_kernel(np.ascontiguousarray(mean2d), np.ascontiguousarray(cov_yy),
+                             np.ascontiguousarray(conic), np.ascontiguousarray(opac), int(H), int(W),
+                             float(sigma_extent) ** 2, float(min_alpha), float(slack))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _pair(fs, s, u, v, ext2, min_alpha, max_alpha):
+    """(α, g, dx, dy, live) of splat row s at pixel (u, v); α = 0 when the pair fails a rule."""
+    dx, dy = u - fs[s, 0], v - fs[s, 1]
+    maha = fs[s, 2] * dx * dx + 2.0 * fs[s, 3] * dx * dy + fs[s, 4] * dy * dy
+    g = math.exp(-0.5 * maha)
+    raw = fs[s, 5] * g
+    alpha = min(raw, max_alpha)
+    if maha > ext2 or alpha < min_alpha:
+        return 0.0, g, dx, dy, False
+    return alpha, g, dx, dy, raw <= max_alpha
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _forward_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, out):
+    for p in range(offsets.shape[0] - 1):
+        u, v = float(p % W), float(p // W)
+        T, c0, c1, c2, z, acc = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for i in range(offsets[p], offsets[p + 1]):
+            s = sid[i]
+            alpha = _pair(fs, s, u, v, ext2, min_alpha, max_alpha)[0]
+            w = alpha * T
+            c0 += w * fs[s, 6]
+            c1 += w * fs[s, 7]
+            c2 += w * fs[s, 8]
+            z += w * fs[s, 9]
+            acc += w
+            T *= 1.0 - alpha
+        out[0, p], out[1, p], out[2, p], out[3, p], out[4, p] = c0, c1, c2, z, acc
+
+
+def composite_forward(
+    feats: np.ndarray,  # [FEAT_DIM, n] features of each splat row
+    sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
+    offsets: np.ndarray,  # [P + 1] int64, pixel p's pairs are offsets[p]:offsets[p+1]
+    W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
+) -> np.ndarray:
+    """[5, P] per pixel: Σ w c (3 rows), Σ w z (metres), Σ w; the dtype of feats."""
+    out = np.empty((5, offsets.shape[0] - 1), feats.dtype)
+    _forward_kernel(np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
+                    float(min_alpha), float(max_alpha), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _dl_dw(fs, s, G, p):
+    """∂L/∂w of a pair of splat row s at pixel p: its colour and depth against G [5, P]."""
+    return fs[s, 6] * G[0, p] + fs[s, 7] * G[1, p] + fs[s, 8] * G[2, p] + fs[s, 9] * G[3, p] + G[4, p]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _backward_kernel(fs, sid, offsets, G, W, ext2, min_alpha, max_alpha, g):
+    """g [n, FEAT_DIM] float64 += ∂L/∂(splat features) over every pair. Per pixel, a first pass
+    keeps each pair's (α, g, dx, dy, T, ∂L/∂w, live) and the total Σ w ∂L/∂w; a second pass applies
+    the chain rule with the sum over the later pairs."""
+    most = int(np.max(np.diff(offsets))) if offsets.shape[0] > 1 else 0
+    keep = np.empty((most, 7))  # α, g, dx, dy, T, ∂L/∂w, live (1.0 or 0.0)
+    for p in range(offsets.shape[0] - 1):
+        u, v = float(p % W), float(p // W)
+        T, total, first = 1.0, 0.0, offsets[p]
+        for i in range(first, offsets[p + 1]):
+            alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, ext2, min_alpha, max_alpha)
+            f = _dl_dw(fs, sid[i], G, p)
+            k = keep[i - first]
+            k[0], k[1], k[2], k[3], k[4], k[5], k[6] = alpha, gauss, dx, dy, T, f, 1.0 if live else 0.0
+            total += alpha * T * f
+            T *= 1.0 - alpha
+        done = 0.0
+        for i in range(first, offsets[p + 1]):
+            s, k = sid[i], keep[i - first]
+            alpha, T, f = k[0], k[4], k[5]
+            w = alpha * T
+            done += w * f
+            for c in range(4):
+                g[s, 6 + c] += w * G[c, p]
+            if k[6] > 0.0:
+                dx, dy = k[2], k[3]
+                g_alpha = T * f - (total - done) / (1.0 - alpha)
+                g_maha = -0.5 * g_alpha * alpha
+                g[s, 0] -= 2.0 * g_maha * (fs[s, 2] * dx + fs[s, 3] * dy)
+                g[s, 1] -= 2.0 * g_maha * (fs[s, 3] * dx + fs[s, 4] * dy)
+                g[s, 2] += g_maha * dx * dx
+                g[s, 3] += 2.0 * g_maha * dx * dy
+                g[s, 4] += g_maha * dy * dy
+                g[s, 5] += g_alpha * k[1]
+
+
+def composite_backward(
+    feats: np.ndarray,  # [FEAT_DIM, n] features of each splat row
+    sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
+    offsets: np.ndarray,  # [P + 1] int64
+    g_out: np.ndarray,  # [5, P] ∂L/∂(the outputs of composite_forward)
+    W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
+) -> np.ndarray:
+    """[FEAT_DIM, n] ∂L/∂feats summed over each splat row's pairs (float64 sums), the dtype of
+    feats. With sid = arange(M) and per-pair feats, the gradient of every pair."""
+    g = np.zeros((feats.shape[1], feats.shape[0]), np.float64)
+    _backward_kernel(np.ascontiguousarray(feats.T), sid, offsets, np.ascontiguousarray(g_out), int(W),
+                     float(sigma_extent) ** 2, float(min_alpha), float(max_alpha), g)
+    return np.ascontiguousarray(g.T.astype(feats.dtype))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _channel_dl_dw(fs, s, c, bg):
+    """∂(output channel c)/∂w of a pair of splat row s: colour minus background (c < 3), depth."""
+    return fs[s, 6 + c] - bg[c] if c < 3 else fs[s, 9]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _fisher_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, bg, cw, jac, Hd):
+    """Hd [n, nθ + 4] float64 += Σ_pixels Σ_c cw[c] (∂out_c/∂θ)² per splat row, θ = the columns
+    of jac [n, 6, nθ] (∂(u, v, A, B, C, z)/∂θ), then opacity and the 3 colours. A pair's
+    gradient in channel c is ∂α-term g_maha_c · E + (depth channel) w · ∂z/∂θ, where
+    E = Σ_a ∂maha/∂q_a · ∂q_a/∂θ is the same for every channel."""
+    n_theta = jac.shape[2]
+    most = int(np.max(np.diff(offsets))) if offsets.shape[0] > 1 else 0
+    keep = np.empty((most, 6))  # α, g, dx, dy, T, live
+    total, done, E, row = np.empty(4), np.empty(4), np.empty(n_theta), np.empty(n_theta + 4)
+    for p in range(offsets.shape[0] - 1):
+        u, v = float(p % W), float(p // W)
+        T, first, last = 1.0, offsets[p], offsets[p + 1]
+        total[:] = 0.0
+        for i in range(first, last):
+            alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, ext2, min_alpha, max_alpha)
+            k = keep[i - first]
+            k[0], k[1], k[2], k[3], k[4], k[5] = alpha, gauss, dx, dy, T, 1.0 if live else 0.0
+            for c in range(4):
+                total[c] += alpha * T * _channel_dl_dw(fs, sid[i], c, bg)
+            T *= 1.0 - alpha
+        done[:] = 0.0
+        for i in range(first, last):
+            s, k = sid[i], keep[i - first]
+            alpha, gauss, dx, dy, T = k[0], k[1], k[2], k[3], k[4]
+            w = alpha * T
+            # ∂maha/∂(u, v, A, B, C) chained to θ (g_maha multiplies it per channel).
+            e0 = -2.0 * (fs[s, 2] * dx + fs[s, 3] * dy)
+            e1 = -2.0 * (fs[s, 3] * dx + fs[s, 4] * dy)
+            for t in range(n_theta):
+                E[t] = (e0 * jac[s, 0, t] + e1 * jac[s, 1, t] + dx * dx * jac[s, 2, t]
+                        + 2.0 * dx * dy * jac[s, 3, t] + dy * dy * jac[s, 4, t])
+            row[:] = 0.0
+            for c in range(4):
+                f = _channel_dl_dw(fs, s, c, bg)
+                done[c] += w * f
+                if cw[c] == 0.0:
+                    continue
+                g_alpha = T * f - (total[c] - done[c]) / (1.0 - alpha) if k[5] > 0.0 else 0.0
+                g_maha = -0.5 * g_alpha * alpha
+                for t in range(n_theta):
+                    d = g_maha * E[t] + (w * jac[s, 5, t] if c == 3 else 0.0)
+                    row[t] += cw[c] * d * d
+                row[n_theta] += cw[c] * (g_alpha * gauss) ** 2
+                if c < 3:
+                    row[n_theta + 1 + c] += cw[c] * w * w
+            for t in range(n_theta + 4):
+                Hd[s, t] += row[t]
+
+
+def fisher_pairs(
+    feats: np.ndarray,  # [FEAT_DIM, n] features of each projected splat
+    sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
+    offsets: np.ndarray,  # [P + 1] int64
+    jac: np.ndarray,  # [n, 6, nθ] ∂(mean2d, conic, depth)/∂θ per splat
+    background: np.ndarray,  # [3] RGB the image composites over
+    channel_weights: np.ndarray,  # [4] weights of R, G, B and depth
+    W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
+) -> np.ndarray:
+    """[n, nθ + 4] float64 Fisher diagonal Σ_pixels Σ_c w_c (∂out_pc/∂q)² per splat: for the nθ
+    parameters of jac (chained through the projection), the opacity and the 3 colours."""
+    Hd = np.zeros((feats.shape[1], jac.shape[2] + 4), np.float64)
+    _fisher_kernel(np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
+                   float(min_alpha), float(max_alpha), np.asarray(background, np.float64),
+                   np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac), Hd)
+    return Hd
