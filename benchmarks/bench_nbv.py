@@ -1,6 +1,7 @@
 """Next-best view: time per Fisher diagonal and per NBV at 10k splats, 160x120 (rendered at
 NbvConfig.render_scale), EIG evaluations per NBV, and the EIG reached relative to a 360-bin dense
-sweep (same run), against the 36-bin sweep, random, nominal and global-FisherRF baselines.
+sweep (same run), against the 36-bin sweep, random, nominal and global-FisherRF baselines, and
+the same ascent with the exact autograd yaw gradient (``autograd_*``, the default's baseline).
 
 Map: a synthetic box room (``splats.random_room_map``) with a Fisher prior from a few training
 views, not a mapped scene (``map_source`` says so); weights by graph distance on the room's free
@@ -10,6 +11,7 @@ grid; forward mask = splats within ``MASK_RADIUS`` of the camera. ``--quick``: 3
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import best_time, parse_args, write_results  # noqa: E402
 
 from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_torch  # noqa: E402
-from drake_riskview.config import CameraConfig, NbvConfig, RenderConfig  # noqa: E402
+from drake_riskview.config import CameraConfig, NbvConfig, RenderConfig, YawGradient  # noqa: E402
 from drake_riskview.eig import proximity_weights  # noqa: E402
 from drake_riskview.fisher import fisher_diagonal  # noqa: E402
 from drake_riskview.grid import GridSpec  # noqa: E402
@@ -73,16 +75,22 @@ def main():
         t0 = time.perf_counter()
         res = select_view(*a, **kw)
         nbv_s = time.perf_counter() - t0
+        # The same ascent with the exact autograd yaw gradient (the baseline of the default's
+        # central difference).
+        t0 = time.perf_counter()
+        exact = select_view(*a[:-1], replace(cfg, yaw_gradient=YawGradient.AUTOGRAD.value), **kw)
+        exact_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         s36 = sweep_view(*a, n_bins=36, **kw)
         s36_s = time.perf_counter() - t0
         dense = sweep_view(*a, n_bins=360, **kw)
-        opt = max(dense.eig, res.eig, s36.eig)
+        opt = max(dense.eig, res.eig, s36.eig, exact.eig)
         rnd = random_view(*a, seed=1, **kw)
         glob = global_fisherrf_view(*a, n_bins=36, **kw)
         nom = nominal_view(*a, **kw)
         rows.append(dict(
             nbv_s=nbv_s, evals=res.evaluations, frac=res.eig / opt, gain=res.gain_vs_nominal_pct,
+            exact_s=exact_s, exact_evals=exact.evaluations, exact_frac=exact.eig / opt,
             s36_s=s36_s, s36_evals=s36.evaluations, s36_frac=s36.eig / opt, rnd_frac=rnd.eig / opt,
             glob_frac=glob.eig / opt, nom_frac=nom.eig / opt, masked=int(mask.sum()),
         ))
@@ -99,6 +107,12 @@ def main():
         "fisher_nbv_resolution_s": fisher_nbv_res_s,
         "nbv_s": mean("nbv_s"),
         "evals_per_nbv": mean("evals"),
+        "yaw_gradient": cfg.yaw_gradient,
+        "gradient_step_rad": cfg.gradient_step,
+        "autograd_nbv_s": mean("exact_s"),
+        "autograd_evals_per_nbv": mean("exact_evals"),
+        "autograd_eig_fraction_of_dense_optimum": mean("exact_frac"),
+        "nbv_speedup_vs_autograd": mean("exact_s") / mean("nbv_s"),
         "eig_fraction_of_dense_optimum": mean("frac"),
         "eig_fraction_of_dense_optimum_min": float(min(r["frac"] for r in rows)),
         "eig_gain_vs_nominal_pct": mean("gain"),

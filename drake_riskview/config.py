@@ -66,6 +66,13 @@ class StopRule(enum.Enum):
     NOMINAL_GAIN = "nominal_gain"  # the nominal view's EIG
 
 
+class YawGradient(enum.Enum):
+    """How the NBV ascent gets ∂EIG/∂(yaw, pitch) (nbv.ViewObjective)."""
+
+    AUTOGRAD = "autograd"  # exact: torch autograd through the Fisher (create_graph; slower)
+    CENTRAL_DIFFERENCE = "central_difference"  # (EIG(x + h) − EIG(x − h)) / 2h, h = gradient_step
+
+
 class PriorViews(enum.Enum):
     """Which parameters the Fisher prior is evaluated at (mapping.SplatMapper)."""
 
@@ -302,6 +309,11 @@ class NbvConfig:
     min_step: float = 2e-3  # radians: backtracking gives up below this step
     armijo: float = 1e-4  # sufficient-increase constant of the backtracking line search
     max_iterations: int = 10
+    # ∂EIG/∂yaw of the ascent (YawGradient): "central_difference" costs two compiled Fisher
+    # evaluations, a few times cheaper than "autograd" (exact, through torch's create_graph);
+    # they agree to O(h²) where the EIG is smooth (a step of h moves a pixel by h·f ≪ 1 px).
+    yaw_gradient: str = "central_difference"
+    gradient_step: float = 0.02  # radians, h of the central difference
     # Early stop of the ascent (StopRule) once a step's EIG gain falls below min_gain:
     # "relative_step" = gain relative to the EIG before the step; "nominal_gain" = gain in units
     # of the nominal view's EIG (the scale of the reported % gain; the paper preset).
@@ -593,7 +605,7 @@ POSITIVE_FIELDS = (
     "render.sigma_extent", "mapping.seed_stride", "mapping.init_scale_factor", "mapping.window",
     "mapping.views_per_step", "mapping.overlap_stride", "mapping.prune_scale", "mapping.max_splats",
     "risk.grid_spacing", "risk.bucket_size", "risk.observe_stride", "planning.waypoint_spacing",
-    "planning.mask_beta1", "nbv.render_scale", "nbv.fisher_lambda", "nbv.seeds", "nbv.step_size",
+    "planning.mask_beta1", "nbv.render_scale", "nbv.fisher_lambda", "nbv.seeds", "nbv.step_size", "nbv.gradient_step",
     "loop.control_period", "loop.capture_period", "loop.max_sim_time", "loop.goal_tolerance",
     "loop.waypoint_tolerance", "loop.yaw_tolerance", "loop.draw_period", "loop.record_map_every",
     "resources.max_memory_gib", "risk.tile_cells", "scene.house_size", "scene.house_hall",
@@ -620,6 +632,7 @@ AT_LEAST_ONE_FIELDS = ("planning.proxy_radius_growth",)  # growth factors (δ ne
 CHOICE_FIELDS = (  # string fields holding an Enum's value
     ("mapping.prior_views", PriorViews), ("planning.gamma_reference", GammaReference),
     ("planning.mask_shape", MaskShape), ("nbv.eig_form", EigForm), ("nbv.stop_rule", StopRule),
+    ("nbv.yaw_gradient", YawGradient),
 )
 RANGE_RULES = (
     ("> 0", lambda v: v > 0, POSITIVE_FIELDS),

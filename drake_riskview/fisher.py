@@ -128,15 +128,15 @@ def fisher_diagonal(
 
 def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -> torch.Tensor:
     """[n, 6, nθ] ∂(mean2d, conic, depth)/∂θ per projected splat, θ the columns of `thetas`
-    (means [N, 3], then log-scales [N, S] when given): 6 backward passes through the projection."""
+    (means [N, 3], then log-scales [N, S] when given): one batched backward pass through the
+    projection per geometric feature (each splat's features depend on its own θ only)."""
     geo = torch.cat([proj.mean2d, proj.conic, proj.depth[:, None]], 1)  # [n, 6]
-    rows = []
-    for a in range(geo.shape[1]):
-        gs = torch.autograd.grad(geo[:, a].sum(), thetas, retain_graph=True,
-                                 create_graph=create_graph, allow_unused=True)
-        gs = [torch.zeros_like(t) if g is None else g for g, t in zip(gs, thetas)]
-        rows.append(torch.cat([g[proj.index] for g in gs], 1))
-    return torch.stack(rows, 1)
+    seeds = torch.eye(6, dtype=geo.dtype, device=geo.device)[:, None, :].expand(6, *geo.shape)
+    gs = torch.autograd.grad(geo, thetas, grad_outputs=(seeds,), retain_graph=True,
+                             create_graph=create_graph, allow_unused=True, is_grads_batched=True)
+    gs = [torch.zeros((6, *t.shape), dtype=t.dtype, device=t.device) if g is None else g
+          for g, t in zip(gs, thetas)]
+    return torch.cat([g[:, proj.index] for g in gs], 2).permute(1, 0, 2)  # [n, 6, nθ]
 
 
 def _per_splat_compiled(proj, opac, colors, jac, camera, bg, cw, cfg) -> torch.Tensor:

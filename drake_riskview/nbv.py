@@ -7,8 +7,9 @@ multimodal on S¹, so `select_view`
 
 1. evaluates a few starts: the nominal yaw and ``cfg.seeds`` more, evenly spaced on S¹ with it;
 2. refines the ``cfg.refine_top`` best by Riemannian gradient ascent on S¹ (× [−θ_max, θ_max]
-   for pitch): ψ ← wrap(ψ + t · g/|g|), the gradient g = ∂EIG/∂ψ by autodiff through the
-   renderer (``create_graph=True``), t from backtracking (shrink by quadratic interpolation until
+   for pitch): ψ ← wrap(ψ + t · g/|g|), the gradient g = ∂EIG/∂ψ per ``cfg.yaw_gradient``: a
+   central difference of two compiled evaluations (default), or autodiff through the renderer
+   (``create_graph=True``), t from backtracking (shrink by quadratic interpolation until
    the step increases EIG, so every accepted step is an ascent step; the next trial step is the
    secant-Newton step from the last two gradients, capped at ``cfg.step_size``), stopping when
    a step's EIG gain (`step_gain`, per ``cfg.stop_rule``) falls below ``cfg.min_gain`` or t
@@ -42,6 +43,7 @@ from drake_riskview.config import (
     NbvConfig,
     RenderConfig,
     StopRule,
+    YawGradient,
     one_of,
 )
 from drake_riskview.eig import FISHERRF, eig
@@ -123,6 +125,8 @@ class ViewObjective:
         guard_band: float = 1.3,
         form: EigForm = EigForm.SPLIT,
         depth_weight: float = 1.0,  # weight of the depth channel in the Fisher, as in the prior
+        yaw_gradient: YawGradient = YawGradient.AUTOGRAD,
+        gradient_step: float = 1e-3,  # radians, h of the central difference
     ):
         n = len(gmap)
         self.gmap, self.camera, self.X_BC = gmap, camera, np.asarray(X_BC, dtype=float)
@@ -148,6 +152,9 @@ class ViewObjective:
         self.use_pitch = use_pitch
         self.guard_band = float(guard_band)
         self.form, self.depth_weight = EigForm(form), float(depth_weight)
+        self.yaw_gradient, self.gradient_step = YawGradient(yaw_gradient), float(gradient_step)
+        if not self.gradient_step > 0:
+            raise InputError(f"gradient_step must be a positive number of radians, got {gradient_step}")
         self.evaluations = 0
         self.history: list[dict] = []
         self.best: tuple[float, float, float] | None = None  # (eig, yaw, pitch) on all masked splats
@@ -172,7 +179,8 @@ class ViewObjective:
             return True
         return (self.lambda_c == 0.0 or self.form is EigForm.PAPER) and not bool(torch.any(self.weights[torch.as_tensor(self.masked_index)] > 0))
 
-    def _score(self, yaw: float, pitch: float, grad: bool, subset: np.ndarray | None, kind: str):
+    def _eig(self, yaw: float, pitch: float, grad: bool, subset: np.ndarray | None):
+        """(EIG tensor, [yaw, pitch] leaf tensors) of the view; differentiable when grad."""
         yaw_t = torch.tensor(float(yaw), dtype=self.dtype, requires_grad=grad)
         pitch_t = torch.tensor(float(pitch), dtype=self.dtype, requires_grad=grad and self.use_pitch)
         with torch.enable_grad():
@@ -201,11 +209,30 @@ class ViewObjective:
                 mask[subset] = True
                 scale = self.masked_index.size / max(1, subset.size)
             e = eig(H, self.prior, self.weights, self.lambda_c, self.lambda_p, mask, self.form) * scale
-            g = np.zeros(2)
-            if grad and e.requires_grad:
-                inputs = [yaw_t, pitch_t] if self.use_pitch else [yaw_t]
-                gs = torch.autograd.grad(e, inputs, allow_unused=True)
-                g[: len(gs)] = [0.0 if gi is None else float(gi) for gi in gs]
+        return e, (yaw_t, pitch_t)
+
+    def _gradient(self, e, leaves, yaw: float, pitch: float, subset) -> np.ndarray:
+        """[∂EIG/∂yaw, ∂EIG/∂pitch] (pitch 0 unless used) by `self.yaw_gradient`."""
+        g = np.zeros(2)
+        n = 2 if self.use_pitch else 1
+        if self.yaw_gradient is YawGradient.AUTOGRAD:
+            if e.requires_grad:
+                gs = torch.autograd.grad(e, list(leaves[:n]), allow_unused=True)
+                g[:n] = [0.0 if gi is None else float(gi) for gi in gs]
+            return g
+        h = self.gradient_step
+        for axis in range(n):
+            step = np.eye(2)[axis] * h
+            up = float(self._eig(yaw + step[0], pitch + step[1], False, subset)[0])
+            down = float(self._eig(yaw - step[0], pitch - step[1], False, subset)[0])
+            g[axis] = (up - down) / (2.0 * h)
+            self.evaluations += 2
+        return g
+
+    def _score(self, yaw: float, pitch: float, grad: bool, subset: np.ndarray | None, kind: str):
+        autograd = grad and self.yaw_gradient is YawGradient.AUTOGRAD
+        e, leaves = self._eig(yaw, pitch, autograd, subset)
+        g = self._gradient(e, leaves, yaw, pitch, subset) if grad else np.zeros(2)
         val = float(e.detach())
         if not math.isfinite(val):
             val = -math.inf
@@ -265,7 +292,8 @@ def _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, ren
         lambda_c=lambda_c, lambda_p=lambda_p, form=form, depth_weight=depth_weight,
         param_set=cfg.param_set, fisher_fn=fisher_fn, render_cfg=render_cfg, prior=prior,
         use_pitch=cfg.optimize_pitch if use_pitch is None else use_pitch,
-        guard_band=cfg.guard_band,
+        guard_band=cfg.guard_band, yaw_gradient=YawGradient(cfg.yaw_gradient),
+        gradient_step=cfg.gradient_step,
     )
 
 

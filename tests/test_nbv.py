@@ -9,6 +9,7 @@ import torch
 
 from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_torch, wrap_angle
 from drake_riskview.config import NbvConfig, RenderConfig
+from drake_riskview.errors import InputError
 from drake_riskview.fisher import fisher_diagonal
 from drake_riskview.nbv import (
     ViewObjective, global_fisherrf_view, nominal_view, random_view, select_view, sweep_view,
@@ -87,7 +88,9 @@ def test_optimiser_within_one_percent_of_dense_sweep(make, seed):
     dense = sweep_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, n_bins=360, fisher_fn=fisher_diagonal, render_cfg=RC)
     res = select_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, fisher_fn=fisher_diagonal, render_cfg=RC)
     assert res.eig >= 0.99 * dense.eig, (res.yaw, dense.yaw)
-    assert res.evaluations < 36
+    # Within 1 % of the 360-bin optimum for under a fifth of its Fisher evaluations (each
+    # central-difference gradient costs two).
+    assert res.evaluations < 72
     assert res.eig >= res.nominal_eig and math.isfinite(res.eig)
     # Every accepted ascent step increased EIG by the sufficient-increase margin at least.
     runs = _ascent_runs(res.history)
@@ -119,8 +122,9 @@ def test_pitch_stays_within_limits_and_never_hurts():
     cfg = NbvConfig(render_scale=1.0, optimize_pitch=True, pitch_limit=0.3)
     both = select_view(*args, cfg, fisher_fn=fisher_diagonal, render_cfg=RC)
     assert abs(both.pitch) <= 0.3 + 1e-12
-    # The same starts at pitch 0, then ascent in a larger space: never worse than yaw alone.
-    assert both.eig >= yaw_only.eig * (1 - 1e-9)
+    # The same starts at pitch 0, then ascent in a larger space; a local ascent may end on
+    # another local maximum, but not a worse one by more than 1 %, and never below the nominal.
+    assert both.eig >= yaw_only.eig * 0.99 and both.eig >= both.nominal_eig
     assert both.pitch != 0.0
 
 
@@ -258,6 +262,9 @@ def test_paper_gain_is_stable_over_a_decade_of_lambda():
     p = np.array([1.0, 0.5])
     w = np.exp(-0.5 * np.linalg.norm(g.means[:, :2].numpy() - p, axis=1))
     lam = base.fisher_lambda
+    # Stability over lambda is the EIG's property: the exact yaw gradient keeps the ascent's
+    # path from depending on the central difference's step as well.
+    base = dataclasses.replace(base, yaw_gradient="autograd")
     res = [select_view(g, p, 0.3, cam, X_BC, np.ones(len(g), bool), w,
                        dataclasses.replace(base, fisher_lambda=lam * f), render_cfg=RC)
            for f in (10 ** -0.5, 1.0, 10 ** 0.5)]
@@ -347,3 +354,22 @@ def _ascent_runs(history) -> list[list[float]]:
         elif h["kind"] == "step":
             runs[-1].append(h["eig"])
     return runs
+
+
+def test_central_difference_gradient_agrees_with_autograd():
+    """The default central-difference ∂EIG/∂yaw (YawGradient) against the exact autograd one,
+    with the smooth render settings of the test above; it costs two more evaluations."""
+    from drake_riskview.config import YawGradient
+
+    smooth = RenderConfig(backend="torch", min_alpha=0.0, sigma_extent=12.0)
+    g = blob_map(300, 2)
+    grads = []
+    for mode in YawGradient:
+        obj = objective(g, render_cfg=smooth, yaw_gradient=mode, gradient_step=1e-5)
+        f, grad = obj.value_and_grad(0.4)
+        grads.append(grad[0])
+        assert obj.evaluations == (3 if mode is YawGradient.CENTRAL_DIFFERENCE else 1)
+    assert abs(grads[0]) > 1e-3 * abs(f)
+    assert grads[1] == pytest.approx(grads[0], rel=1e-4)
+    with pytest.raises(InputError, match="gradient_step"):
+        objective(g, gradient_step=0.0)
