@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_riskview.atomic import atomic_path, write_text
+from drake_riskview.atomic import atomic_path, write_bytes, write_text
 from drake_riskview.config import (FILE_SCENE_KINDS, MODELS_DIR, Scenario, SceneConfig, resolve_path,
                                      waypoint_outside)
 from drake_riskview.errors import SceneError
@@ -169,7 +169,7 @@ class BoxSpec:
 def write_box_world(directory: Path, name: str, boxes: list[BoxSpec],
                     tile: float = TEXTURE_TILE) -> Path:
     """Write a static SDFormat model of `boxes` into `directory` (the SDF, one OBJ per box, one
-    MTL per material pointing at the shared textures) and return the SDF path."""
+    MTL and PNG per material) and return the SDF path."""
     directory = Path(directory)
     mesh_dir = directory / "meshes"
     mesh_dir.mkdir(parents=True, exist_ok=True)
@@ -179,9 +179,9 @@ def write_box_world(directory: Path, name: str, boxes: list[BoxSpec],
     if len(set(names)) != len(names):
         raise SceneError(f"box names must be unique in world {name!r}")
     used = sorted({b.material for b in boxes})
-    for m in used:
-        png = os.path.relpath(TEXTURES_DIR / f"{m}.png", mesh_dir)
-        write_text(mesh_dir / f"{m}.mtl", _mtl_text(m, png))
+    for m in used:  # each world holds its own textures (a cache outlives the install)
+        write_bytes(mesh_dir / f"{m}.png", (TEXTURES_DIR / f"{m}.png").read_bytes())
+        write_text(mesh_dir / f"{m}.mtl", _mtl_text(m, f"{m}.png"))
     links = []
     for b in boxes:
         write_text(mesh_dir / f"{b.name}.obj", textured_box_obj(b.size, b.material, tile))
@@ -502,6 +502,22 @@ def office_floor_sdf() -> Path:
                            [_floor(x0, y0, x1, y1, "floor_tile")])
 
 
+# Part of the cache key of generated worlds: bump it when write_box_world's output changes.
+_WORLD_FORMAT = "textures copied into the world"
+
+
+def cached_box_world(name: str, prefix: str, boxes: list[BoxSpec]) -> Path:
+    """The SDF of a generated box world in the cache (CACHE_DIR/name/prefix+key/name.sdf),
+    written once. Keyed by the generated content and the world format, so a changed generator
+    never reuses a stale cache; the world holds its own textures, so it does not depend on the
+    install that wrote it."""
+    key = hashlib.sha256((repr(boxes) + _WORLD_FORMAT).encode()).hexdigest()[:16]
+    sdf = CACHE_DIR / name / f"{prefix}{key}" / f"{name}.sdf"
+    if not sdf.is_file():
+        write_box_world(sdf.parent, name, boxes)
+    return sdf
+
+
 def scene_model_files(scenario: Scenario) -> list[Path]:
     """The model files that make up the scenario's scene, generating cached ones as needed."""
     sc: SceneConfig = scenario.scene
@@ -515,20 +531,9 @@ def scene_model_files(scenario: Scenario) -> list[Path]:
         if len(sc.procedural_size) != 2:
             raise SceneError(f"scene.procedural_size must be [x, y] metres, got {sc.procedural_size}")
         boxes = procedural_apartment_boxes(sc.seed, sc.procedural_size, sc.procedural_rooms)
-        # Keyed by the generated content, so a changed generator never reuses a stale cache.
-        key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
-        d = CACHE_DIR / "procedural" / f"seed{sc.seed}_{key}"
-        sdf = d / "procedural.sdf"
-        if not sdf.is_file():
-            write_box_world(d, "procedural", boxes)
-        return [sdf]
+        return [cached_box_world("procedural", f"seed{sc.seed}_", boxes)]
     if sc.kind == "house":
-        boxes = house_boxes(house_layout(sc.house_size, sc.house_hall))
-        key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
-        sdf = CACHE_DIR / "house" / key / "house.sdf"
-        if not sdf.is_file():
-            write_box_world(sdf.parent, "house", boxes)
-        return [sdf]
+        return [cached_box_world("house", "", house_boxes(house_layout(sc.house_size, sc.house_hall)))]
     if sc.kind in FILE_SCENE_KINDS:
         path = resolve_path(scenario, sc.file)
         if not path.is_file():

@@ -87,6 +87,21 @@ def test_procedural_rooms_are_connected(seed):
     assert sgt.shortest.length >= np.hypot(8.8, 6.8) - 1e-6
 
 
+def test_generated_worlds_hold_their_own_textures(tmp_path, monkeypatch):
+    """A cached world must not point into the install that wrote it (a later install, or a
+    removed checkout, would render it untextured): every MTL names a PNG inside the world."""
+    monkeypatch.setattr(scenes, "CACHE_DIR", tmp_path / "cache")
+    s = load_scenario(SCENARIOS_DIR / "procedural.yaml")
+    (sdf,) = scenes.scene_model_files(s)
+    assert sdf.is_relative_to(tmp_path / "cache")
+    mtls = sorted((sdf.parent / "meshes").glob("*.mtl"))
+    assert mtls
+    for mtl in mtls:
+        (png,) = [line.split(None, 1)[1] for line in mtl.read_text().splitlines() if line.startswith("map_Kd")]
+        assert "/" not in png and (mtl.parent / png).is_file(), (mtl, png)
+    assert scenes.scene_model_files(s) == [sdf]  # reused
+
+
 def test_mesh_scene_repairs_missing_normals(tmp_path, monkeypatch):
     monkeypatch.setattr(scenes, "CACHE_DIR", tmp_path / "cache")
     ply = MODELS_DIR / "scenes/mesh_room/room.ply"
