@@ -2,7 +2,7 @@
 (occupied). An empty map is not a safe map, so planning only trusts observed-free cells.
 
 Each valid depth pixel gives a segment from the camera centre to its back-projected point; the
-cells the segment crosses (exact voxel traversal, vectorised over all rays) get a "free" vote,
+cells the segment crosses (exact voxel traversal, compiled) get a "free" vote,
 the cell holding the end point an "occupied" vote. Depth conventions (Drake's ImageDepth32F):
 +inf means "nothing before z_far", so the ray is free up to ``camera.far`` with no hit; depths
 beyond ``far`` are treated the same; 0 (nearer than z_near), NaN and values below ``near`` are
@@ -19,6 +19,7 @@ so requiring every layer would leave no free space near the robot).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from drake_riskview.camera import PinholeCamera
@@ -29,8 +30,74 @@ from drake_riskview.grid import GridSpec
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 
 
+@numba.njit(cache=True, nogil=True)
+def _walk(o, e, i0, i1, lower, h, buf):
+    """Cells crossed by the segment o → e [3] metres (exact voxel traversal: face crossings in
+    order of their parameter t), written into buf [K, 3] int64 from the start cell i0 to the
+    end cell i1 (vertex indices); a cell the segment spends zero length in (entered and left at
+    the same t, e.g. through an edge) is skipped, the end cell never. Returns the count."""
+    n, s = np.abs(i1 - i0), np.sign(i1 - i0)
+    j = np.zeros(3, np.int64)
+    c = i0.copy()
+    t_in, k = 0.0, 0
+    while True:
+        best, tb = -1, np.inf
+        for a in range(3):
+            if j[a] < n[a]:
+                t = (lower[a] + h * (i0[a] + s[a] * (j[a] + 0.5)) - o[a]) / (e[a] - o[a])
+                if t < tb:
+                    best, tb = a, t
+        if best < 0:
+            break
+        if tb > t_in:
+            buf[k] = c
+            k += 1
+        c[best] += s[best]
+        j[best] += 1
+        t_in = tb
+    buf[k] = c
+    return k + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _carve_kernel(o, E, is_hit, lower, h, free_count, hit_count):
+    """free_count / hit_count [grid.shape] += the cells rays o → E[r] cross (the end cell is a
+    hit where is_hit[r]); cells outside the grid are skipped."""
+    i0 = np.rint((o - lower) / h).astype(np.int64)
+    shape = free_count.shape
+    buf = np.empty((int(np.abs(np.rint((E - lower) / h).astype(np.int64) - i0).sum(axis=1).max()) + 1
+                    if E.shape[0] else 1, 3), np.int64)
+    for r in range(E.shape[0]):
+        i1 = np.rint((E[r] - lower) / h).astype(np.int64)
+        m = _walk(o, E[r], i0, i1, lower, h, buf)
+        for k in range(m):
+            x, y, z = buf[k, 0], buf[k, 1], buf[k, 2]
+            if 0 <= x < shape[0] and 0 <= y < shape[1] and 0 <= z < shape[2]:
+                if k == m - 1 and is_hit[r]:
+                    hit_count[x, y, z] += 1
+                else:
+                    free_count[x, y, z] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _traverse_kernel(o, E, lower, h):
+    i0 = np.rint((o - lower) / h).astype(np.int64)
+    I1 = np.rint((E - lower) / h).astype(np.int64)
+    total = np.abs(I1 - i0).sum(axis=1) + 1  # an upper bound per ray
+    cells = np.empty((int(total.sum()), 3), np.int64)
+    ray = np.empty(cells.shape[0], np.int64)
+    last = np.zeros(cells.shape[0], np.bool_)
+    at = 0
+    for r in range(E.shape[0]):
+        m = _walk(o, E[r], i0, I1[r], lower, h, cells[at:])
+        ray[at:at + m] = r
+        last[at + m - 1] = True
+        at += m
+    return ray[:at], cells[:at], last[:at]
+
+
 def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
-    """Cells crossed by the segments p_WO → p_WE[r] (exact voxel traversal, vectorised).
+    """Cells crossed by the segments p_WO → p_WE[r] (exact voxel traversal, `_walk`).
 
     Args:
       grid: 3-D grid; cells are the cubes of side h centred on the vertices.
@@ -42,75 +109,8 @@ def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
       last: [T] bool, True for the cell holding each segment's end point.
     """
     o = np.asarray(p_WO, dtype=float).reshape(3)
-    E = np.asarray(p_WE, dtype=float).reshape(-1, 3)
-    R = len(E)
-    h, lower = grid.spacing, grid.lower
-    i0 = grid.world_to_index(o)  # [3]
-    i1 = grid.world_to_index(E)  # [R, 3]
-    diff = i1 - i0
-    n_ax = np.abs(diff)
-    sgn = np.sign(diff)
-    rays, ts, axes, signs = [], [], [], []
-    for a in range(3):
-        n = n_ax[:, a]
-        tot = int(n.sum())
-        if tot == 0:
-            continue
-        rep = np.repeat(np.arange(R), n)
-        start = np.cumsum(n) - n
-        j = np.arange(tot) - start[rep]
-        s = sgn[rep, a]
-        plane = lower[a] + h * (i0[a] + s * (j + 0.5))
-        ts.append((plane - o[a]) / (E[rep, a] - o[a]))
-        rays.append(rep)
-        axes.append(np.full(tot, a))
-        signs.append(s)
-    n_cross = n_ax.sum(axis=1)  # [R]
-    if rays:
-        ray_c = np.concatenate(rays)
-        t_c = np.concatenate(ts)
-        ax_c = np.concatenate(axes)
-        sg_c = np.concatenate(signs)
-        # Sort by (ray, t) with one float key (t in (0, 1]): crossings closer than ~1e-11 in t,
-        # i.e. a ray through a cell edge to within ~1e-11 m, may swap (either order is valid).
-        order = np.argsort(ray_c + 0.5 * t_c)
-        ray_c, ax_c, sg_c, t_c = ray_c[order], ax_c[order], sg_c[order], t_c[order]
-        step = np.zeros((len(ray_c), 3), dtype=np.int64)
-        step[np.arange(len(ray_c)), ax_c] = sg_c
-        cum = np.cumsum(step, axis=0)
-        first = np.cumsum(n_cross) - n_cross  # [R] index of each ray's first crossing
-        before = np.zeros((R, 3), dtype=np.int64)
-        has = n_cross > 0
-        before[has] = cum[first[has]] - step[first[has]]
-        cells_c = i0 + cum - before[ray_c]
-    else:
-        ray_c = np.zeros(0, dtype=np.int64)
-        t_c = np.zeros(0)
-        cells_c = np.zeros((0, 3), dtype=np.int64)
-    # Each ray's start cell, then its crossings in order: ray r occupies [first_r, first_r + n_r].
-    T = int(R + len(ray_c))
-    first_out = np.cumsum(n_cross + 1) - (n_cross + 1)
-    ray_all = np.repeat(np.arange(R), n_cross + 1)
-    cell_all = np.empty((T, 3), dtype=np.int64)
-    t_in = np.empty(T)
-    cell_all[first_out] = i0
-    t_in[first_out] = 0.0
-    at = np.arange(len(ray_c)) + ray_c + 1  # crossing m goes after its ray's start and m's predecessors
-    cell_all[at] = cells_c
-    t_in[at] = t_c
-    last = np.zeros(T, dtype=bool)
-    last[first_out + n_cross] = True
-    # A segment starting exactly on a cell face spends zero length in the start cell: drop it
-    # (the face-crossing at t = 0 already moved into the right cell).
-    t_out = np.append(t_in[1:], 1.0)
-    keep = last | (t_out > t_in)
-    return ray_all[keep], cell_all[keep], last[keep]
-
-
-def _add_counts(counts: np.ndarray, flat: np.ndarray) -> None:
-    """counts.flat[i] += the number of times i occurs in `flat` (work ∝ len(flat), not the grid)."""
-    cells, n = np.unique(flat, return_counts=True)
-    counts.reshape(-1)[cells] += n.astype(counts.dtype)
+    E = np.ascontiguousarray(np.asarray(p_WE, dtype=float).reshape(-1, 3))
+    return _traverse_kernel(o, E, np.asarray(grid.lower, float), float(grid.spacing))
 
 
 class ObservedSpace:
@@ -166,13 +166,9 @@ class ObservedSpace:
         zz = np.where(beyond, camera.far, z)[use]
         rays_C = camera.pixel_rays().reshape(-1, 3)[use] * zz[:, None]
         p_WE = rays_C @ X_WC[:3, :3].T + X_WC[:3, 3]
-        ray, cell, last = traverse_segments(self.grid, X_WC[:3, 3], p_WE)
-        is_hit = last & hit[use][ray]
-        inside = self.grid.contains_index(cell)
-        flat = np.ravel_multi_index(tuple(cell[inside].T), self.grid.shape)
-        hits = is_hit[inside]
-        _add_counts(self.hit_count, flat[hits])
-        _add_counts(self.free_count, flat[~hits])
+        _carve_kernel(np.ascontiguousarray(X_WC[:3, 3]), np.ascontiguousarray(p_WE), hit[use],
+                      np.asarray(self.grid.lower, float), float(self.grid.spacing),
+                      self.free_count, self.hit_count)
         return int(use.sum())
 
     def mark_free_box(self, lower, upper) -> None:

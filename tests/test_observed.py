@@ -1,4 +1,4 @@
-"""Observed space: vectorised voxel traversal and carving equal a brute-force per-ray reference."""
+"""Observed space: the compiled voxel traversal and carving equal a brute-force per-ray slab reference."""
 
 import dataclasses
 
