@@ -238,11 +238,12 @@ class RiskConfig:
     prune_dominated: bool = True  # risk field: drop splats that can never be the minimiser (exact)
     # Risk field values above this (metres) are reported as this value, which bounds the search
     # (faster far from obstacles) and the reach of a map change (risk_local.py). Derived from what
-    # reads α (risk_local.alpha_cap_lower_bound): the safe set (gamma 0.45), the forward mask
-    # (r = beta1 exp(-beta2 α) falls below the 0.1 m grid spacing at α = ln(15) = 2.71 m) and the
-    # figures' colour range (risk_vmax 2.0 m); 3.0 m exceeds all three. 0 or less = no cap (exact
-    # everywhere, +inf on empty maps; the local field needs a cap).
-    alpha_cap: float = 3.0
+    # reads the loop's capped α (risk_local.alpha_cap_lower_bound): the safe set (gamma 0.45)
+    # and the live view's colour range (VizConfig.risk_vmax 1.0 m); 1.0 m meets both. The
+    # forward mask reads the exact α above the cap; figures and the evaluation use the uncapped
+    # whole field. 0 or less = no cap (exact everywhere, +inf on empty maps; the local field
+    # needs a cap).
+    alpha_cap: float = 1.0
     # Local risk field (risk_local.py): edge of its storage tiles, in grid vertices per axis.
     tile_cells: int = 16
     # Observed space (2-D projection over body heights): a column is free when none of its

@@ -151,11 +151,12 @@ def safe_grid(alpha: np.ndarray, observed, scenario: Scenario, grid2: GridSpec) 
 def path_forward_mask(path: np.ndarray, field, cfg, camera_height: float):
     """The forward mask Π_Z of local waypoints path [K, 2] metres (`planning.path_mask`, its
     shape from cfg: `PlanningConfig`; balls sit at `camera_height` metres) with α read from
-    `field` (anything with `.at(points)`: a `risk_local.BoxField`, a `risk_field.RiskField`;
-    None: α = +inf). Where α is -inf (outside the grid) the mask gets the widest radius, α = 0."""
+    `field` (anything with `.at_uncapped(points)`: a `risk_local.BoxField`, a
+    `risk_field.RiskField`; the radius reads the exact α above the cap too; None: α = +inf).
+    Where α is -inf (outside the grid) the mask gets the widest radius, α = 0."""
     from drake_riskview.planning import path_mask
 
-    a = field.at(path) if field is not None else np.full(len(path), np.inf)
+    a = field.at_uncapped(path) if field is not None else np.full(len(path), np.inf)
     a = np.where(np.isfinite(a), a, np.where(a > 0, a, 0.0))
     return path_mask(path, a, cfg, camera_height)
 

@@ -482,6 +482,26 @@ def ground_grid(lower_xy, upper_xy, cfg: RiskConfig, body_z: tuple[float, float]
     return GridSpec.from_bounds(lo, hi, cfg.grid_spacing)
 
 
+def exact_planning_alpha(points: np.ndarray, splats: SplatSet | None, grid3: GridSpec,
+                         ground: bool) -> np.ndarray:
+    """The exact α (no cap) at the vertices of grid3 nearest to points [M, D] metres (D = 2 in
+    ground mode: the min over grid3's z-layers, the body heights; 3 in aerial mode). [M]
+    metres; +inf without splats. For the few readers that need α above the cap."""
+    d = 2 if ground else 3
+    points = float_array(f"points [M, {d}] metres", points, shape=(None, d))
+    snapped = grid3.index_to_world(np.concatenate(
+        [grid3.world_to_index(np.column_stack([points, np.zeros((len(points), 3 - d))]))[:, :d],
+         np.zeros((len(points), 3 - d), np.int64)], 1))
+    if splats is None or len(points) == 0:
+        return np.full(len(points), np.inf)
+    if not ground:
+        return min_avar(snapped, splats)
+    z = grid3.axes()[2]
+    q = np.repeat(snapped, len(z), axis=0)
+    q[:, 2] = np.tile(z, len(points))
+    return min_avar(q, splats).reshape(len(points), len(z)).min(axis=1)
+
+
 def body_layers(grid: GridSpec, body_z) -> GridSpec:
     """The z-layers of the 3-D `grid` inside the body heights body_z = (z_min, z_max) metres: the
     grid ground mode evaluates α on (InputError when none lies inside)."""
@@ -585,3 +605,17 @@ class RiskField:
         vals = self.values
         out[inside] = vals[tuple(idx[inside].T)]
         return out
+
+    def at_uncapped(self, points: np.ndarray) -> np.ndarray:
+        """`at`, with the exact α where the stored value is the cap (`exact_planning_alpha`)."""
+        return lift_cap(self.at(points), points, alpha_cap(self.cfg), self.splats, self.grid3, self.ground)
+
+
+def lift_cap(alpha: np.ndarray, points: np.ndarray, cap: float, splats, grid3: GridSpec,
+             ground: bool) -> np.ndarray:
+    """alpha [M] metres read at points [M, D], with the exact α where it equals the cap."""
+    out = np.array(alpha, dtype=float)
+    capped = np.nonzero(np.isfinite(cap) & (out >= cap))[0]
+    if capped.size:
+        out[capped] = exact_planning_alpha(np.asarray(points, float)[capped], splats, grid3, ground)
+    return out

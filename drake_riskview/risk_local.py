@@ -42,6 +42,7 @@ from drake_riskview.risk_field import (
     _check_splats,
     alpha_cap,
     body_layers,
+    lift_cap,
     min_avar,
     obstacle_mask,
 )
@@ -51,23 +52,21 @@ from drake_riskview.risk_field import (
 _STALE_TOLERANCE = 1e-9
 
 
-def alpha_cap_lower_bound(planning: PlanningConfig, grid_spacing: float, risk_vmax: float,
+def alpha_cap_lower_bound(planning: PlanningConfig, risk_vmax: float,
                           robot_radius: float | None = None) -> float:
-    """The smallest cap on α (metres) that keeps what the loop reads from α, the max of:
+    """The smallest cap on α (metres) that keeps what the loop reads from its capped field, the
+    max of:
 
     - the safe set's threshold (`planning.safe_threshold`: γ, or the robot's radius (metres)
       + γ when γ is a margin beyond the body): a capped vertex stays safe;
-    - ln(β₁ / h) / β₂, where the forward mask's radius r = β₁ exp(−β₂ α) falls below one grid
-      spacing h: above it the ball is below the grid's resolution, capped or not;
-    - `risk_vmax` (VizConfig / FigureConfig): the colours saturate above it.
-    The proxy subgoal (argmax of α in a ball) sees capped vertices tie; the tie goes to the one
-    nearest the goal (planning.plan_segment's lexsort), a deterministic choice.
+    - `risk_vmax` (VizConfig): the live view's colours saturate above it.
+    The forward mask's radius r = β₁ exp(−β₂ α) reads the exact α where the stored one is the
+    cap (`BoxField.at_uncapped`); figures and the evaluation use the uncapped whole field. The
+    proxy subgoal (argmax of α in a ball) sees capped vertices tie; the tie goes to the one
+    nearest the goal (planning.plan_segment's lexsort), a deterministic choice; a
+    `planning.risk_penalty` > 0 sees γ / min(α, cap).
     """
-    if not (grid_spacing > 0 and planning.mask_beta1 > 0):
-        raise ConfigError(f"need grid_spacing > 0 and planning.mask_beta1 > 0, got {grid_spacing} and "
-                          f"{planning.mask_beta1}")
-    mask = math.log(planning.mask_beta1 / grid_spacing) / planning.mask_beta2 if planning.mask_beta2 > 0 else 0.0
-    return float(max(safe_threshold(planning, robot_radius), mask, risk_vmax, 0.0))
+    return float(max(safe_threshold(planning, robot_radius), risk_vmax, 0.0))
 
 
 def splat_rows(splats: SplatSet) -> np.ndarray:
@@ -93,13 +92,41 @@ def changed_rows(old: np.ndarray, new: np.ndarray) -> np.ndarray:
     return np.nonzero(n_old[inverse] != n_new[inverse])[0]
 
 
+# Changed rows are invalidated in groups whose largest σ is at most this factor times their
+# smallest (geometric bins of σ); at most _SIGMA_GROUPS_MAX groups (the widest takes the rest).
+_SIGMA_GROUP_RATIO = 2.0
+_SIGMA_GROUPS_MAX = 6
+
+
+def _sigma_groups(sigma: np.ndarray) -> list[np.ndarray]:
+    """Row indices of `sigma` [c] (metres) in geometric bins of ratio _SIGMA_GROUP_RATIO from
+    the smallest σ, the last bin open-ended; empty bins left out."""
+    s = np.maximum(np.asarray(sigma, float), 1e-12)
+    b = np.floor(np.log(s / s.min()) / math.log(_SIGMA_GROUP_RATIO)).astype(np.int64)
+    b = np.minimum(b, _SIGMA_GROUPS_MAX - 1)
+    return [np.nonzero(b == i)[0] for i in np.unique(b)]
+
+
 @dataclass(frozen=True)
 class BoxField:
     """A dense read of the planning field over a box: `values` [grid.shape] metres on `grid` (the
-    2-D planning grid in ground mode), -inf at vertices never evaluated (unknown = risky)."""
+    2-D planning grid in ground mode), -inf at vertices never evaluated (unknown = risky), at
+    most `cap`; `splats`, `grid3` and `ground` are the map and lattice it was read from (for
+    `at_uncapped`)."""
 
     grid: GridSpec
     values: np.ndarray
+    cap: float = math.inf
+    splats: SplatSet | None = None
+    grid3: GridSpec | None = None
+    ground: bool = True
+
+    def at_uncapped(self, points: np.ndarray) -> np.ndarray:
+        """`at`, with the exact α of the box's map where the value is the cap."""
+        a = self.at(points)
+        if self.grid3 is None:
+            return a
+        return lift_cap(a, points, self.cap, self.splats, self.grid3, self.ground)
 
     def at(self, points: np.ndarray) -> np.ndarray:
         """The field at world points [M, D] metres, nearest vertex; -inf outside the box. [M] m."""
@@ -221,10 +248,16 @@ class LocalRiskField:
 
     def _invalidate(self, changed: np.ndarray) -> None:
         """Drop the stored values a changed row (diff rows [c, 4 | 10], see `splat_rows`) may
-        alter: where ‖q − μ_c‖ − k·S_c ≤ α_old(q), S_c the largest σ of the changed rows. A row
-        added lowers α(q) only below its AV@R at q, a row removed raised it only where it was
-        the minimiser, and AV@R ≥ ‖q − μ‖ − kσ ≥ ‖q − μ‖ − k·S_c. Values are at most the cap,
-        so only vertices within cap + k·S_c of a changed mean are tested."""
+        alter: where ‖q − μ_c‖ − k·σ_c ≤ α_old(q). A row added lowers α(q) only below its AV@R at
+        q, a row removed raised it only where it was the minimiser, and AV@R ≥ ‖q − μ‖ − kσ.
+        Values are at most the cap, so only vertices within cap + k·σ_c of a changed mean are
+        tested. The rows are tested in groups of similar σ (`_sigma_groups`), each with the
+        group's largest σ: one wide splat does not widen the test of all the others."""
+        for group in _sigma_groups(changed[:, 3]):
+            self._invalidate_group(changed[group])
+
+    def _invalidate_group(self, changed: np.ndarray) -> None:
+        """`_invalidate` for rows tested with one σ bound S = their largest σ."""
         g = self.grid3
         ks = self.k * float(changed[:, 3].max())
         reach = self.cap + ks
@@ -280,7 +313,8 @@ class LocalRiskField:
         d = self.planning_grid.ndim
         grid = GridSpec(tuple(self.planning_grid.lower + self.grid3.spacing * i0[:d]), self.grid3.spacing,
                         tuple(int(n) for n in (i1 - i0 + 1)[:d]))
-        return BoxField(grid, v.min(axis=2) if self.ground else v)
+        return BoxField(grid, v.min(axis=2) if self.ground else v, self.cap, self.splats, self.grid3,
+                        self.ground)
 
     def at(self, points: np.ndarray) -> np.ndarray:
         """The planning field at world points [M, D] metres (D = the planning grid's ndim), nearest

@@ -55,7 +55,7 @@ class VizConfig:
     safe_z: float = 0.01  # metres: height of the 2-D safe-set plane
     cell_fill: float = 0.95  # fraction of the grid spacing a drawn cell covers
     risk_colormap: str = "cividis"  # low α (risky) dark blue, high α yellow; no red or green
-    risk_vmax: float = 2.0  # metres: the top of α's colour range (figures.risk_color_limit)
+    risk_vmax: float = 1.0  # metres: the top of α's colour range (at most risk.alpha_cap: the live field is capped)
     risk_scale_to_data: bool = True  # the range ends at the drawn field's largest finite α
     unsafe_rgba: tuple = (0.55, 0.0, 0.75, 0.9)  # cells with α < γ
     safe_rgba: tuple = (0.2, 0.6, 1.0, 0.35)

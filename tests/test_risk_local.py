@@ -8,7 +8,6 @@ import pytest
 
 from drake_riskview.config import PlanningConfig, RiskConfig, Scenario, load_scenario
 from drake_riskview.errors import ConfigError, InputError
-from drake_riskview.figures import FigureConfig
 from drake_riskview.grid import GridSpec
 from drake_riskview.risk_field import RiskField, alpha_bruteforce, ground_grid
 from drake_riskview.risk_local import LocalRiskField, alpha_cap_lower_bound, changed_rows
@@ -169,20 +168,36 @@ def test_bad_input_is_refused():
 
 def test_default_cap_is_at_least_what_the_readers_of_alpha_need():
     s = Scenario()
-    vmax = max(VizConfig().risk_vmax, FigureConfig().risk_vmax)
-    bound = alpha_cap_lower_bound(s.planning, s.risk.grid_spacing, vmax)
-    assert s.risk.alpha_cap >= bound
-    # The forward mask radius at the bound is one grid spacing; the safe set keeps capped cells.
-    p = PlanningConfig(gamma=0.45, mask_beta1=1.5, mask_beta2=1.0)
-    b = alpha_cap_lower_bound(p, 0.1, 0.0)
-    assert p.mask_beta1 * np.exp(-p.mask_beta2 * b) == pytest.approx(0.1)
-    assert alpha_cap_lower_bound(dataclasses.replace(p, gamma=5.0), 0.1, 0.0) == 5.0
+    vmax = VizConfig().risk_vmax  # the live view reads the capped field; figures the whole one
+    assert s.risk.alpha_cap >= alpha_cap_lower_bound(s.planning, vmax)
+    p = PlanningConfig(gamma=0.45)
+    assert alpha_cap_lower_bound(p, 0.0) == 0.45  # the safe set keeps capped cells
+    assert alpha_cap_lower_bound(dataclasses.replace(p, gamma=5.0), 1.0) == 5.0
     # Under the paper's reading (gamma a margin beyond the body) the threshold is radius + gamma.
     body = dataclasses.replace(p, gamma=4.0, gamma_reference="body")
-    assert alpha_cap_lower_bound(body, 0.1, 0.0, robot_radius=1.0) == 5.0
+    assert alpha_cap_lower_bound(body, 0.0, robot_radius=1.0) == 5.0
     paper = load_scenario("default_apartment", preset="paper")
-    assert paper.risk.alpha_cap >= alpha_cap_lower_bound(paper.planning, paper.risk.grid_spacing, vmax,
-                                                         robot_radius=paper.robot.radius)
+    assert paper.risk.alpha_cap >= alpha_cap_lower_bound(paper.planning, vmax, robot_radius=paper.robot.radius)
+
+
+def test_capped_boxes_give_the_forward_mask_the_exact_alpha():
+    """At waypoints where the stored α is the cap, `BoxField.at_uncapped` (what the forward mask
+    reads) is the exact, uncapped α of the box's map: equal to the uncapped whole field."""
+    rng = np.random.default_rng(4)
+    cfg = RiskConfig(alpha_cap=0.5)
+    grid = ground_grid([0.0, 0.0], [6.0, 4.0], cfg, (0.1, 0.6))
+    means = np.column_stack([rng.uniform(0, 1.2, 30), rng.uniform(0, 4, 30), rng.uniform(0.1, 0.6, 30)])
+    args = (means, np.full((30, 1), 0.05), np.full(30, 0.9))
+    local = LocalRiskField(grid, cfg, body_z=(0.1, 0.6))
+    local.update([0.0, 0.0], [6.0, 4.0], *args)
+    box = local.box([0.0, 0.0], [6.0, 4.0])
+    whole = RiskField(grid, RiskConfig(alpha_cap=0.0), body_z=(0.1, 0.6))
+    whole.compute(*args)
+    path = np.column_stack([np.linspace(0.5, 5.5, 12), np.full(12, 2.0)])
+    capped = box.at(path) >= cfg.alpha_cap
+    assert capped.sum() >= 6 and (~capped).sum() >= 1
+    np.testing.assert_allclose(box.at_uncapped(path), whole.at(path), rtol=1e-12)
+    assert np.all(box.at_uncapped(path)[capped] > cfg.alpha_cap)
 
 
 def test_capped_alpha_ties_give_the_proxy_subgoal_nearest_the_goal():

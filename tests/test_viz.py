@@ -260,8 +260,8 @@ def test_gaussian_map_adapter(meshcat, tmp_path):
 
 def test_risk_field_3d_slice_and_body_range(meshcat, tmp_path, rng):
     grid = GridSpec((0.0, 0.0, 0.0), 0.5, (6, 5, 4))
-    alpha = rng.uniform(0.0, 2.0, grid.shape)
     cfg = viz.VizConfig()
+    alpha = rng.uniform(0.0, 0.95 * cfg.risk_vmax, grid.shape)
     viz.draw_risk_field(meshcat, grid, alpha, gamma=0.5, z=(0.4, 1.1), cfg=cfg)  # layers 1, 2
     _, cmds = export(meshcat, tmp_path)
     objs = objects(cmds)
