@@ -50,12 +50,13 @@ def test_wheel_runs_from_an_unrelated_directory(tmp_path):
         assert data in names
     venv = _fresh_venv(tmp_path)
     py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(whl)],
-                   check=True, capture_output=True)
-    elsewhere = tmp_path / "elsewhere"
-    elsewhere.mkdir()
+    # Without the checkout on PYTHONPATH (pip would take it for the installed package and skip).
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.update(DRAKE_ALLOW_NETWORK="none", MPLBACKEND="Agg")
+    subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(whl)],
+                   check=True, capture_output=True, env=env)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
     where = subprocess.run([str(py), "-c", "import drake_riskview; print(drake_riskview.__file__)"],
                            cwd=elsewhere, env=env, check=True, capture_output=True, text=True)
     assert Path(where.stdout.strip()).is_relative_to(venv)
