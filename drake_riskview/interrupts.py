@@ -32,6 +32,19 @@ def describe(e: KeyboardInterrupt) -> str:
     return f"stopped by {name}" + (" (Ctrl-C)" if name == "SIGINT" else "")
 
 
+def interrupt_in(e: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (an `Interrupted`) that `e` is or was raised from, else None. A signal
+    that lands while compiled code (numba, a C extension) returns comes back wrapped, e.g. as
+    "SystemError: ... returned a result with an exception set" whose cause is the interrupt."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def _raise(signum, frame):
     raise Interrupted(signal.Signals(signum).name)
 

@@ -89,17 +89,25 @@ def run_step(status: dict, name: str, fn):
         status["outputs"][name] = "ok" if r is None else r
         return r
     except KeyboardInterrupt as e:  # the run had ended, its report is cut short: exit 130
-        status["outputs"][name] = "interrupted"
-        status["reason"] = f"{interrupts.describe(e)} while writing the report ({name}) of a run " \
-                           f"that ended {status['state']}: {status['reason']}"
-        status["state"] = RunState.INTERRUPTED.value
+        _step_interrupted(status, name, e)
     except OutputWriteError as e:  # disk full, read-only: the run's exit code says so
         status["outputs"][name] = f"failed: {e}"
         status["write_failures"].append(str(e))
     except Exception as e:
-        status["outputs"][name] = f"failed: {type(e).__name__}: {e}"
-        status["errors"].append(f"{name}: {traceback.format_exc()}")
+        stop = interrupts.interrupt_in(e)  # a signal that compiled code handed back wrapped
+        if stop is not None:
+            _step_interrupted(status, name, stop)
+        else:
+            status["outputs"][name] = f"failed: {type(e).__name__}: {e}"
+            status["errors"].append(f"{name}: {traceback.format_exc()}")
     return None
+
+
+def _step_interrupted(status: dict, name: str, e: KeyboardInterrupt) -> None:
+    status["outputs"][name] = "interrupted"
+    status["reason"] = f"{interrupts.describe(e)} while writing the report ({name}) of a run " \
+                       f"that ended {status['state']}: {status['reason']}"
+    status["state"] = RunState.INTERRUPTED.value
 
 
 def derive_step(status: dict, name: str, fn):

@@ -91,6 +91,34 @@ def test_unreachable_goal_ends_with_status_and_report(tmp_path):
         assert (tmp_path / name).is_file(), name
 
 
+def test_a_signal_that_compiled_code_hands_back_wrapped_is_an_interrupt(tmp_path, monkeypatch):
+    """A SIGTERM landing while a numba kernel returns comes back as "SystemError: ... returned a
+    result with an exception set" caused by the interrupt: the run ends interrupted (exit 130
+    at the command line), with its report, not failed."""
+    from drake_riskview import composite_cpu
+    from drake_riskview.interrupts import Interrupted
+
+    calls = []
+    forward = composite_cpu.composite_forward
+
+    def wrapped(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 30:  # mid-run
+            try:
+                raise Interrupted("SIGTERM")
+            except Interrupted as e:
+                raise SystemError("CPUDispatcher returned a result with an exception set") from e
+        return forward(*args, **kwargs)
+
+    monkeypatch.setattr(composite_cpu, "composite_forward", wrapped)
+    sc = _fast(load_scenario(SCENARIOS_DIR / "tiny_room.yaml"))
+    m = run_scenario(sc, tmp_path, progress=False)
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert len(calls) >= 30
+    assert status["state"] == "interrupted" and status["reason"] == "stopped by SIGTERM", status
+    assert m["status"] == "interrupted" and (tmp_path / "map.ply").is_file()
+
+
 def test_shortcut_path_matches_any_angle_closed_forms():
     """String pulling of an 8-connected staircase: with no obstacle it is the straight segment;
     around a square obstacle it is the two tangent segments through the obstacle's corner
