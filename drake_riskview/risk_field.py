@@ -482,6 +482,15 @@ def ground_grid(lower_xy, upper_xy, cfg: RiskConfig, body_z: tuple[float, float]
     return GridSpec.from_bounds(lo, hi, cfg.grid_spacing)
 
 
+def column_means(means: np.ndarray, layer_z: np.ndarray) -> np.ndarray:
+    """means [N, 3] metres with z replaced by the distance to the nearest of the body layers
+    layer_z [L] metres. The AV@R of an isotropic splat depends on ‖q − μ‖ alone, so α at (x, y, 0)
+    of these splats equals the min over the layers of α at (x, y, z_l) of the originals: the
+    ground-mode planning field with one evaluation per column instead of one per layer."""
+    dz = np.abs(means[:, 2:3] - np.asarray(layer_z, float)[None, :]).min(axis=1)
+    return np.column_stack([means[:, :2], dz])
+
+
 def exact_planning_alpha(points: np.ndarray, splats: SplatSet | None, grid3: GridSpec,
                          ground: bool) -> np.ndarray:
     """The exact α (no cap) at the vertices of grid3 nearest to points [M, D] metres (D = 2 in

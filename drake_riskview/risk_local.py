@@ -42,6 +42,7 @@ from drake_riskview.risk_field import (
     _check_splats,
     alpha_cap,
     body_layers,
+    column_means,
     lift_cap,
     min_avar,
     obstacle_mask,
@@ -167,6 +168,14 @@ class LocalRiskField:
         self.ground = cfg.mode == "ground"
         self.grid3 = body_layers(grid, body_z) if self.ground else grid
         self.planning_grid = grid.project_2d() if self.ground else grid
+        # Ground mode, isotropic: one lattice layer at z = 0 against the splats' column means
+        # (`risk_field.column_means`), the same field as the min over the body layers.
+        self._layer_z = None
+        if self.ground and not cfg.anisotropic:
+            g = self.grid3
+            self._layer_z = g.index_to_world(np.column_stack(
+                [np.zeros((g.shape[2], 2), np.int64), np.arange(g.shape[2])]))[:, 2]
+            self.grid3 = GridSpec((g.origin[0], g.origin[1], 0.0), g.spacing, (g.shape[0], g.shape[1], 1))
         self.k = k_factor(cfg.epsilon)
         shape = np.asarray(self.grid3.shape)
         self._tile = np.minimum(int(cfg.tile_cells), shape)  # [3] vertices per tile and axis
@@ -286,7 +295,11 @@ class LocalRiskField:
         crop = self._crop_mask(float(scales[keep].max()) if keep.any() else 0.0)
         keep &= crop[tuple(self._tile_of(means).T)]
         q = quats[keep] if (quats is not None and self.cfg.anisotropic) else None
-        new = SplatSet(means[keep], scales[keep], opacities[keep], q, self.cfg, ground=self.ground)
+        if self._layer_z is None:
+            new = SplatSet(means[keep], scales[keep], opacities[keep], q, self.cfg, ground=self.ground)
+        else:  # the floor rule has been applied above, on the true heights
+            new = SplatSet(column_means(means[keep], self._layer_z), scales[keep], opacities[keep], None,
+                           self.cfg, ground=False)
         rows = splat_rows(new)
         old_crop = self._crop if self._crop is not None else np.zeros_like(crop)
         comparable = rows[old_crop[tuple(self._tile_of(new.means).T)]]

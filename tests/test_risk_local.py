@@ -9,7 +9,7 @@ import pytest
 from drake_riskview.config import PlanningConfig, RiskConfig, Scenario, load_scenario
 from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
-from drake_riskview.risk_field import RiskField, alpha_bruteforce, ground_grid
+from drake_riskview.risk_field import RiskField, alpha_bruteforce, body_layers, ground_grid
 from drake_riskview.risk_local import LocalRiskField, alpha_cap_lower_bound, changed_rows
 from drake_riskview.viz import VizConfig
 
@@ -84,7 +84,7 @@ def test_incremental_equals_full_recompute_after_random_edits(mode, anisotropic)
         m = tuple(a[:120] for a in m)  # prune most of the map: open space beyond the cap
         dut.update(lo(centres[0]), hi(centres[0]), *m[:3], m[3])
         region = dut.box(lo(centres[0]), hi(centres[0]))
-        pts2, z = region.grid.points(), dut.grid3.axes()[2]
+        pts2, z = region.grid.points(), body_layers(grid, body_z).axes()[2]  # the body heights
         pts3 = np.c_[np.repeat(pts2, len(z), axis=0), np.tile(z, len(pts2))]
         brute = alpha_bruteforce(pts3, *m[:3], dataclasses.replace(cfg, alpha_cap=0.0),
                                  quats=m[3] if anisotropic else None, ground=True)
