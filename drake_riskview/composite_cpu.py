@@ -271,3 +271,106 @@ def fisher_pairs(
                    float(min_alpha), float(max_alpha), np.asarray(background, np.float64),
                    np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac), Hd)
     return Hd
+
+
+# ------------------------------------------------------------------------------------------------
+# EWA projection of isotropic splats (render.project_gaussians' closed form, first order)
+# ------------------------------------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _clamped(x, z, lim_neg, lim_pos):
+    """(z · clamp(x/z, −lim_neg, lim_pos), clamped?) as `render_dense.clamp_to_view`."""
+    r = x / z
+    if r < -lim_neg:
+        return -lim_neg * z, True
+    if r > lim_pos:
+        return lim_pos * z, True
+    return x, False
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _project_iso_kernel(p_C, s, M, cam, eps2d, mean2d, cov2d, conic):
+    """Per splat: J = [[a, 0, b], [0, c, d]] at the view-clamped point, Σ = s² J M Jᵀ + eps I."""
+    fx, fy, cx, cy, lxn, lxp, lyn, lyp = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    for i in range(p_C.shape[0]):
+        x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
+        xc = _clamped(x, z, lxn, lxp)[0]
+        yc = _clamped(y, z, lyn, lyp)[0]
+        a, c = fx / z, fy / z
+        b, d = -fx * xc / (z * z), -fy * yc / (z * z)
+        # J M Jᵀ for J rows j0 = (a, 0, b), j1 = (0, c, d).
+        s2 = s[i] * s[i]
+        m0 = (a * M[0, 0] + b * M[2, 0], a * M[0, 1] + b * M[2, 1], a * M[0, 2] + b * M[2, 2])
+        m1 = (c * M[1, 0] + d * M[2, 0], c * M[1, 1] + d * M[2, 1], c * M[1, 2] + d * M[2, 2])
+        sxx = s2 * (m0[0] * a + m0[2] * b) + eps2d
+        sxy = s2 * (m0[1] * c + m0[2] * d)
+        syy = s2 * (m1[1] * c + m1[2] * d) + eps2d
+        det = sxx * syy - sxy * sxy
+        mean2d[i, 0], mean2d[i, 1] = a * x + cx, c * y + cy
+        cov2d[i, 0], cov2d[i, 1], cov2d[i, 2] = sxx, sxy, syy
+        conic[i, 0], conic[i, 1], conic[i, 2] = syy / det, -sxy / det, sxx / det
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_depth, g_p, g_s):
+    """g_p [n, 3] = ∂L/∂p_C and g_s [n] = ∂L/∂s of `_project_iso_kernel`'s mean2d, conic and depth
+    (cov2d carries no gradient: the pairs' enumeration reads it detached)."""
+    fx, fy, lxn, lxp, lyn, lyp = cam[0], cam[1], cam[4], cam[5], cam[6], cam[7]
+    for i in range(p_C.shape[0]):
+        x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
+        xc, x_clamped = _clamped(x, z, lxn, lxp)
+        yc, y_clamped = _clamped(y, z, lyn, lyp)
+        a, c = fx / z, fy / z
+        b, d = -fx * xc / (z * z), -fy * yc / (z * z)
+        m0 = (a * M[0, 0] + b * M[2, 0], a * M[0, 1] + b * M[2, 1], a * M[0, 2] + b * M[2, 2])
+        m1 = (c * M[1, 0] + d * M[2, 0], c * M[1, 1] + d * M[2, 1], c * M[1, 2] + d * M[2, 2])
+        q00, q01, q11 = m0[0] * a + m0[2] * b, m0[1] * c + m0[2] * d, m1[1] * c + m1[2] * d
+        s2 = s[i] * s[i]
+        sxx, sxy, syy = s2 * q00 + cam[8], s2 * q01, s2 * q11 + cam[8]
+        det = sxx * syy - sxy * sxy
+        A, B, C = syy / det, -sxy / det, sxx / det
+        gA, gB, gC = g_conic[i, 0], 0.5 * g_conic[i, 1], g_conic[i, 2]
+        # ∂L/∂Σ = −Q G Q with Q = Σ⁻¹ and G the conic's gradient as a symmetric matrix.
+        t00, t01, t10, t11 = A * gA + B * gB, A * gB + B * gC, B * gA + C * gB, B * gB + C * gC
+        G00, G01 = -(t00 * A + t01 * B), -(t00 * B + t01 * C)
+        G10, G11 = -(t10 * A + t11 * B), -(t10 * B + t11 * C)
+        Gs01 = 0.5 * (G01 + G10)
+        g_s[i] = 2.0 * s[i] * (G00 * q00 + 2.0 * Gs01 * q01 + G11 * q11)
+        # ∂L/∂J = 2 s² G J M (G symmetric, M = R Rᵀ symmetric); J's free entries a, b, c, d.
+        g_a = 2.0 * s2 * (G00 * m0[0] + Gs01 * m1[0])
+        g_b = 2.0 * s2 * (G00 * m0[2] + Gs01 * m1[2])
+        g_c = 2.0 * s2 * (Gs01 * m0[1] + G11 * m1[1])
+        g_d = 2.0 * s2 * (Gs01 * m0[2] + G11 * m1[2])
+        gu, gv = g_mean2d[i, 0], g_mean2d[i, 1]
+        iz = 1.0 / z
+        g_xc, g_yc = -g_b * fx * iz * iz, -g_d * fy * iz * iz
+        gz = g_depth[i] - (g_a + gu * x) * fx * iz * iz - (g_c + gv * y) * fy * iz * iz
+        gz += 2.0 * (g_b * fx * xc + g_d * fy * yc) * iz * iz * iz
+        gx, gy = gu * fx * iz, gv * fy * iz
+        if x_clamped:
+            gz += g_xc * xc * iz  # xc = z · (the limit)
+        else:
+            gx += g_xc
+        if y_clamped:
+            gz += g_yc * yc * iz
+        else:
+            gy += g_yc
+        g_p[i, 0], g_p[i, 1], g_p[i, 2] = gx, gy, gz
+
+
+def project_isotropic(p_C: np.ndarray, s: np.ndarray, M: np.ndarray, cam: np.ndarray, eps2d: float):
+    """(mean2d [n, 2], cov2d [n, 3], conic [n, 3]) of isotropic splats at camera-frame points
+    p_C [n, 3] metres (in front of the near plane) with std s [n] metres; M [3, 3] = R_CW R_CWᵀ;
+    cam [9] = (fx, fy, cx, cy, the four view-clamp limits, eps2d)."""
+    n = p_C.shape[0]
+    mean2d, cov2d, conic = (np.empty((n, k), p_C.dtype) for k in (2, 3, 3))
+    _project_iso_kernel(p_C, s, M, cam, float(eps2d), mean2d, cov2d, conic)
+    return mean2d, cov2d, conic
+
+
+def project_isotropic_backward(p_C, s, M, cam, g_mean2d, g_conic, g_depth):
+    """(∂L/∂p_C [n, 3], ∂L/∂s [n]) of `project_isotropic` from the gradients of its mean2d
+    [n, 2], conic [n, 3] and of the depth z [n]."""
+    g_p, g_s = np.empty_like(p_C), np.empty_like(s)
+    _project_iso_backward_kernel(p_C, s, M, cam, np.ascontiguousarray(g_mean2d),
+                                 np.ascontiguousarray(g_conic), np.ascontiguousarray(g_depth), g_p, g_s)
+    return g_p, g_s

@@ -106,7 +106,7 @@ def fisher_diagonal(
     opac, colors = gmap.opacities().detach(), gmap.colors().detach()
     bg = torch.as_tensor(map_background(gmap, cfg), dtype=dtype, device=dev)
     with torch.enable_grad():
-        proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d)
+        proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d, compiled=False)
         if proj.index.shape[0] == 0:
             return out
         jac = _projection_jacobian(proj, [means] + ([log_scales] if "log_scales" in keys else []),

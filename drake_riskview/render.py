@@ -27,13 +27,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from drake_riskview import composite_cpu
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RENDER_BACKENDS, RenderConfig, one_of
 from drake_riskview.errors import InputError
-from drake_riskview.render_dense import clamp_to_view, quat_to_rotmat
+from drake_riskview.render_dense import clamp_to_view, quat_to_rotmat, view_clamp_limits
 
 _DEFAULTS = RenderConfig()  # keyword defaults: the same as the config's
 
@@ -91,6 +92,39 @@ def _check_inputs(means, scales, quats, opacities, colors, X_WC) -> None:
         raise InputError(f"X_WC must be a [4, 4] pose, got {tuple(X_WC.shape)}")
 
 
+class _ProjectIsotropic(torch.autograd.Function):
+    """(mean2d, cov2d, conic) of isotropic splats at camera-frame points p_C [n, 3] with std
+    s [n], compiled (`composite_cpu.project_isotropic`, first-order backward); the closed form of
+    `project_gaussians`' torch ops for a pose that needs no gradient. cov2d has none (the pairs'
+    enumeration reads it detached)."""
+
+    @staticmethod
+    def forward(ctx, p_C, s, M, cam):
+        out = composite_cpu.project_isotropic(p_C.detach().numpy(), s.detach().numpy(), M, cam, cam[8])
+        ctx.save_for_backward(p_C, s)
+        ctx.M, ctx.cam = M, cam
+        mean2d, cov2d, conic = (torch.from_numpy(a) for a in out)
+        ctx.mark_non_differentiable(cov2d)
+        return mean2d, cov2d, conic
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_mean2d, g_cov2d, g_conic):
+        p_C, s = ctx.saved_tensors
+        zero = torch.zeros(p_C.shape[0], dtype=p_C.dtype)
+        g_p, g_s = composite_cpu.project_isotropic_backward(
+            p_C.detach().numpy(), s.detach().numpy(), ctx.M, ctx.cam, g_mean2d.numpy(), g_conic.numpy(),
+            zero.numpy())
+        return torch.from_numpy(g_p), torch.from_numpy(g_s), None, None
+
+
+def _compiled_projection(camera: PinholeCamera, R_CW: torch.Tensor, eps2d: float):
+    """(M = R_CW R_CWᵀ [3, 3] float64, cam [9]) constants of `_ProjectIsotropic`."""
+    R = R_CW.detach().to(torch.float64).numpy()
+    cam = np.array([camera.fx, camera.fy, camera.cx, camera.cy, *view_clamp_limits(camera), eps2d])
+    return R @ R.T, cam
+
+
 def project_gaussians(
     means: torch.Tensor,  # [N, 3] metres, world frame
     scales: torch.Tensor,  # [N, 1] (isotropic) or [N, 3] metres
@@ -98,13 +132,24 @@ def project_gaussians(
     camera: PinholeCamera,
     X_WC: torch.Tensor,  # [4, 4] camera pose in world
     eps2d: float,
+    *,
+    compiled: bool = True,
 ) -> Projected:
-    """EWA projection of the splats in front of the near plane, sorted front to back."""
+    """EWA projection of the splats in front of the near plane, sorted front to back.
+
+    Isotropic splats on the CPU under a pose that needs no gradient take the compiled closed
+    form (`_ProjectIsotropic`) when ``compiled``; a caller that differentiates the result twice
+    or batched (fisher.py's Jacobian) passes ``compiled=False`` for the torch ops."""
     R_CW = X_WC[:3, :3].T
     p_C = (means - X_WC[:3, 3]) @ R_CW.T  # [N, 3]
     index = torch.nonzero(p_C[:, 2].detach() > camera.near).squeeze(1)
     index = index[torch.argsort(p_C[index, 2].detach())]
     p_C, s = p_C[index], scales[index]
+    if (compiled and quats is None and s.shape[1] == 1 and means.device.type == "cpu"
+            and not X_WC.requires_grad):
+        M, cam = _compiled_projection(camera, R_CW, eps2d)
+        mean2d, cov2d, conic = _ProjectIsotropic.apply(p_C.contiguous(), s[:, 0].contiguous(), M, cam)
+        return Projected(index, mean2d, cov2d, conic, p_C[:, 2])
     x, y, z = p_C.unbind(-1)
     # J = [[a, 0, b], [0, c, d]], evaluated at the view-clamped point (see render_dense).
     iz = 1.0 / z

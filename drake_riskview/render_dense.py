@@ -44,16 +44,20 @@ def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
     ).reshape(-1, 3, 3)
 
 
-def clamp_to_view(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, camera: PinholeCamera):
-    """Camera-frame x, y [N] (metres) with x/z, y/z clamped to the view plus a 0.3·tan(fov/2)
-    guard band, for evaluating the projection Jacobian (gsplat's `_persp_proj` rule)."""
+def view_clamp_limits(camera: PinholeCamera) -> tuple[float, float, float, float]:
+    """(x/z below, x/z above, y/z below, y/z above) limits of `clamp_to_view`: the view plus a
+    0.3·tan(fov/2) guard band (gsplat's `_persp_proj` rule); the lower ones as magnitudes."""
     gx = 0.3 * 0.5 * camera.width / camera.fx
     gy = 0.3 * 0.5 * camera.height / camera.fy
     # Image edges are half a pixel outside the first and last pixel centres.
-    lim_x_pos = (camera.width - 0.5 - camera.cx) / camera.fx + gx
-    lim_x_neg = (camera.cx + 0.5) / camera.fx + gx
-    lim_y_pos = (camera.height - 0.5 - camera.cy) / camera.fy + gy
-    lim_y_neg = (camera.cy + 0.5) / camera.fy + gy
+    return ((camera.cx + 0.5) / camera.fx + gx, (camera.width - 0.5 - camera.cx) / camera.fx + gx,
+            (camera.cy + 0.5) / camera.fy + gy, (camera.height - 0.5 - camera.cy) / camera.fy + gy)
+
+
+def clamp_to_view(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor, camera: PinholeCamera):
+    """Camera-frame x, y [N] (metres) with x/z, y/z clamped to the view plus a 0.3·tan(fov/2)
+    guard band, for evaluating the projection Jacobian (gsplat's `_persp_proj` rule)."""
+    lim_x_neg, lim_x_pos, lim_y_neg, lim_y_pos = view_clamp_limits(camera)
     xc = z * torch.clamp(x / z, min=-lim_x_neg, max=lim_x_pos)
     yc = z * torch.clamp(y / z, min=-lim_y_neg, max=lim_y_pos)
     return xc, yc

@@ -267,6 +267,34 @@ def test_pairs_are_grouped_by_pixel_in_depth_order_and_hold_every_rule_passing_p
     assert set(map(tuple, torch.nonzero(passing).tolist())) <= listed
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_compiled_isotropic_projection_equals_the_torch_ops(dtype):
+    """project_gaussians' compiled closed form (isotropic splats, a pose without gradient)
+    against its torch ops: values, and the gradients of a random functional of mean2d, conic and
+    depth w.r.t. means and scales; off-axis splats exercise the view clamp."""
+    g = torch.Generator().manual_seed(21)
+    means, scales, _, _, _ = scene(n=80, seed=13, spread=1.5)
+    means = torch.cat([means, X0[:3, 3] + torch.tensor([[2.5, 0.4, 0.6], [-2.2, -0.3, 0.7]], dtype=F64)])
+    scales = torch.cat([scales, torch.full((2, 1), 0.1, dtype=F64)])
+    X = X0.to(dtype)
+    out = []
+    for compiled in (True, False):
+        m, s = means.to(dtype).requires_grad_(True), scales.to(dtype).requires_grad_(True)
+        proj = project_gaussians(m, s, None, CAM, X, 0.3, compiled=compiled)
+        w = [torch.randn(t.shape, generator=torch.Generator().manual_seed(5 + k), dtype=F64).to(dtype)
+             for k, t in enumerate((proj.mean2d, proj.conic, proj.depth))]
+        loss = (proj.mean2d * w[0]).sum() + (proj.conic * w[1]).sum() + (proj.depth * w[2]).sum()
+        out.append((proj, torch.autograd.grad(loss, [m, s])))
+    (pc, gc), (pt, gt) = out
+    assert torch.equal(pc.index, pt.index) and pc.index.shape[0] >= 60
+    x_over_z = (pt.mean2d[:, 0] - CAM.cx) / CAM.fx
+    assert (x_over_z.abs() > 1.0).any()  # some splats lie beyond the clamp
+    tol = 1e-10 if dtype == F64 else 2e-4
+    for a, b in [(pc.mean2d, pt.mean2d), (pc.cov2d, pt.cov2d), (pc.conic, pt.conic), (pc.depth, pt.depth),
+                 *zip(gc, gt)]:
+        assert (a - b).abs().max() <= tol * max(1.0, b.abs().max().item()), (a - b).abs().max()
+
+
 def test_gradient_wrt_yaw_matches_finite_difference():
     means, scales, _, opac, colors = scene(n=40, seed=8)
 
