@@ -225,7 +225,8 @@ def plan_local_path(start, goal, risk: RiskSnapshot, delta: float, margin: float
     free = risk.observed_free if scenario.risk.unknown_is_unsafe else None
     lp = planning.plan_segment(risk.alpha, risk.grid, np.asarray(start, float)[:2],
                                np.asarray(goal, float)[:2], cfg, observed_free=free,
-                               proxy_radius=float(delta), robot_radius=scenario.robot.radius)
+                               proxy_radius=float(delta), robot_radius=scenario.robot.radius,
+                               safe=risk.safe)
     why = f"{lp.status.value}: {lp.reason}"
     if not lp.ok:
         return LocalPlanResult(ok=False, reason=why)

@@ -10,10 +10,11 @@ the robot looked around, or a frontier it failed to reach) are skipped, so explo
 each step removes a disc from a finite set of frontier cells. Before frontiers, the robot
 approaches the goal: `nearest_to_goal` is the reachable safe cell nearest to it.
 
-A robot can also find itself inside the unsafe set: the map refines under it (a surface mapped
-closer than first seen) and the cell it stands on drops below γ. `escape_path` then leads it to
-the nearest safe cell through observed-free cells no riskier than its own (α never below the
-robot's), the one way the loop moves outside Q^f: away from the obstacle, never towards it.
+A robot can also find itself outside the safe set: the map refines under it (a surface mapped
+closer than first seen) and the cell it stands on drops below γ, or space next to it turns out
+never observed and its footprint is no longer clear. `escape_path` then leads it to the nearest
+safe cell through observed-free cells no riskier than its own (α never below the robot's, or
+below γ), the one way the loop moves outside Q^f: away from the obstacle, never towards it.
 """
 
 from __future__ import annotations
@@ -82,18 +83,19 @@ def _cost_tree(passable: np.ndarray, grid: GridSpec, start_cell, connectivity: i
 def escape_path(safe: np.ndarray, observed_free: np.ndarray, alpha: np.ndarray, grid: GridSpec,
                 p_W, connectivity: int, gamma: float) -> np.ndarray | None:
     """The cell path [K, D] metres (robot's cell first) to the nearest safe cell through
-    observed-free cells whose α is at least the robot cell's; None when the robot's cell is
-    outside the grid or one the planner may start from (α ≥ γ and observed free: only the
-    footprint rule keeps it out of Q^f), or when no such path exists. safe, observed_free
-    [grid.shape] bool; alpha [grid.shape] metres."""
+    observed-free cells whose α is at least min(the robot cell's α, γ); None when the robot's
+    cell is outside the grid or safe, or when no such path exists. A cell with α ≥ γ that only
+    the footprint rule keeps out of Q^f is left the same way (through observed-free cells of
+    α ≥ γ): from it no safe cell may be adjacent, and the planner and the frontier search would
+    find nothing reachable. safe, observed_free [grid.shape] bool; alpha [grid.shape] metres."""
     start = grid.world_to_index(np.asarray(p_W, float))
     if not grid.contains_index(start):
         return None
     s = tuple(start)
     safe, free, alpha = np.asarray(safe, bool), np.asarray(observed_free, bool), np.asarray(alpha, float)
-    if safe[s] or (alpha[s] >= gamma and free[s]):
+    if safe[s]:
         return None
-    passable = safe | (free & (alpha >= alpha[s]))
+    passable = safe | (free & (alpha >= min(alpha[s], gamma)))
     cost, pred = _cost_tree(passable, grid, start, connectivity)
     reach = safe & np.isfinite(cost)
     if not reach.any():

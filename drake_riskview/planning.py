@@ -3,7 +3,8 @@
 Per reference segment z_j → z_{j+1}:
   Q_j    grid cells in the box around the segment, widened by ``PlanningConfig.region_margin``;
   Q_j^f  cells of Q_j with α ≥ the safe threshold (`safe_threshold`: γ, or robot radius + γ when
-         γ is a margin beyond the body) and, when an observed-free mask is given, observed free;
+         γ is a margin beyond the body) and, when an observed-free mask is given, observed free
+         (or the caller's Q^f itself: the loop passes `safe_set`'s footprint-aware set);
   proxy  when z_{j+1} ∉ Q_j^f: argmax α over Q_j^f ∩ B(z_{j+1}, δ) (ties: nearest the goal);
          by default only among cells connected to the start (``proxy_reachable_only``);
   A*     over Q_j^f, 4/8-connected (2-D) or 6/26-connected (3-D), cost = length × (1 + λ γ/α_v)
@@ -352,8 +353,12 @@ def plan_segment(
     observed_free: np.ndarray | None = None,  # [grid.shape] bool; None = everything observed
     proxy_radius: float | None = None,  # δ, metres; default cfg.proxy_radius
     robot_radius: float | None = None,  # metres; needed when γ is a margin beyond the body
+    safe: np.ndarray | None = None,  # [grid.shape] bool, the loop's Q^f (`safe_set`); None = α rule
 ) -> LocalPlan:
-    """Plan z_start → z_goal over the safe set of the local region (see module docstring)."""
+    """Plan z_start → z_goal over the safe set of the local region (see module docstring).
+    With `safe` (the loop's Q^f, which keeps the robot's footprint observed free) the plan, the
+    proxy and the goal test use exactly the set that exploration reads, so a subgoal the
+    planner picks is one exploration can continue from."""
     check_planning_config(cfg, grid.ndim)
     threshold = safe_threshold(cfg, robot_radius)
     alpha = np.asarray(alpha, dtype=float)
@@ -361,10 +366,9 @@ def plan_segment(
         raise InputError(f"alpha has shape {alpha.shape}, the grid {grid.shape}")
     if np.any(np.isnan(alpha)):
         raise InputError("alpha contains NaN; recompute the risk field (inf is allowed: no obstacle)")
-    if observed_free is not None:
-        observed_free = np.asarray(observed_free, dtype=bool)
-        if observed_free.shape != grid.shape:
-            raise InputError(f"observed_free has shape {observed_free.shape}, the grid {grid.shape}")
+    for name, mask in (("observed_free", observed_free), ("safe", safe)):
+        if mask is not None and np.shape(mask) != grid.shape:
+            raise InputError(f"{name} has shape {np.shape(mask)}, the grid {grid.shape}")
     D = grid.ndim
     z_start = np.asarray(z_start, dtype=float).reshape(-1)
     z_goal = np.asarray(z_goal, dtype=float).reshape(-1)
@@ -387,9 +391,9 @@ def plan_segment(
     lo, hi = segment_region(grid, z_start, z_goal, cfg.region_margin)
     sl = tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi))
     a_r = alpha[sl]
-    safe = a_r >= threshold
-    if observed_free is not None:
-        safe &= observed_free[sl]
+    if safe is None:
+        safe = alpha >= threshold if observed_free is None else (alpha >= threshold) & observed_free
+    safe = np.asarray(safe, dtype=bool)[sl]
     s_loc = grid.world_to_index(z_start) - lo
     g_loc = grid.world_to_index(z_goal) - lo
     region = (lo, hi)
@@ -413,9 +417,8 @@ def plan_segment(
             cand &= reach.ravel()
         if not cand.any():
             why = "reachable " if cfg.proxy_reachable_only else ""
-            a_goal = float(alpha[tuple(g_loc + lo)])
-            unsafe = (f"alpha={a_goal:.3f} < threshold={threshold}" if a_goal < threshold
-                      else "not observed free yet")
+            unsafe = _unsafe_why(float(alpha[tuple(g_loc + lo)]), threshold, observed_free,
+                                 tuple(g_loc + lo))
             return fail(PlanStatus.NO_PROXY, f"goal cell is unsafe ({unsafe}) and no {why}safe cell "
                         f"lies within delta={delta} m of it; explore (look around, widen delta)",
                         is_proxy=True, region=region)
@@ -450,6 +453,15 @@ def plan_segment(
     return LocalPlan(status, path, subgoal, is_proxy, reason,
                      waypoints=extract_waypoints(path, cfg.waypoint_spacing), cost=float(cost),
                      expansions=expansions, region=region)
+
+
+def _unsafe_why(a_goal: float, threshold: float, observed_free: np.ndarray | None, cell) -> str:
+    """Why the goal cell (α = a_goal metres) is outside the safe set, for the NO_PROXY reason."""
+    if a_goal < threshold:
+        return f"alpha={a_goal:.3f} < threshold={threshold}"
+    if observed_free is not None and not np.asarray(observed_free, bool)[cell]:
+        return "not observed free yet"
+    return "the robot's footprint there is not observed free yet"
 
 
 def proxy_radius_for_retry(cfg: PlanningConfig, retry: int) -> float:

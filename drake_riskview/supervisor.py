@@ -52,6 +52,7 @@ class SupervisorState:
     # Places explored for the pursued waypoint, (x, y) metres: where the robot looked around and
     # frontiers the planner could not reach; frontiers near them are not chosen again.
     visited: tuple = ()
+    approached: tuple = ()  # approach targets (x, y) metres for the pursued waypoint, each once
     plans_this_segment: int = 0
     best_distance: float = math.inf  # closest approach (metres) to the pursued waypoint so far
     plans: int = 0
@@ -97,6 +98,13 @@ def _moves(result: LocalPlanResult, p: np.ndarray, tolerance: float) -> bool:
             and np.linalg.norm(np.asarray(result.path)[-1, :2] - p) > tolerance)
 
 
+def _recedes(result: LocalPlanResult, p: np.ndarray, goal: np.ndarray) -> bool:
+    """The result leads to a proxy subgoal no closer to the goal ([2] m) than the robot at p
+    ([2] m): a δ widened by retries makes argmax α pick safer cells ever farther from it."""
+    return (result.is_proxy and result.subgoal is not None
+            and np.linalg.norm(np.asarray(result.subgoal, float)[:2] - goal) >= np.linalg.norm(p - goal))
+
+
 def _advance(s: SupervisorState, time_s: float, reference: np.ndarray, p: np.ndarray,
              loop: LoopConfig) -> None:
     """Step `s.segment` past every reference waypoint reached (or whose proxy was reached by the
@@ -118,6 +126,7 @@ def _advance(s: SupervisorState, time_s: float, reference: np.ndarray, p: np.nda
         s.retries = 0
         s.segment_explorations = 0
         s.visited = ()
+        s.approached = ()
         s.plans_this_segment = 0
         s.best_distance = math.inf
         last = NO_PLAN
@@ -163,15 +172,18 @@ def _give_up(s: SupervisorState, time_s: float, goal: np.ndarray, why: str) -> S
 def _approach(s: SupervisorState, p, goal, risk: RiskSnapshot, plan_fn: PlanFn,
               loop: LoopConfig, planning: PlanningConfig):
     """(target [2] m, planning result) of a move to the reachable safe cell nearest the goal
-    (`exploration.nearest_to_goal`) when it lies more than `loop.goal_tolerance` closer to the
-    goal than the robot and away from every place in `s.visited`; else None."""
+    (`exploration.nearest_to_goal`) when it reaches the goal (lies within `loop.goal_tolerance`
+    of it) or lies more than the tolerance closer to it than the robot, and is not within
+    `loop.explore_visited_radius` of an earlier approach target; else None. Places merely
+    looked around at do not block it: the cell nearest the goal may lie beside one."""
     near = nearest_to_goal(risk.safe, risk.grid, p, goal, planning.connectivity)
     if near is None:
         return None
     target, cost = near
-    if np.linalg.norm(target - goal) >= np.linalg.norm(p - goal) - loop.goal_tolerance:
+    to_goal, tol = np.linalg.norm(target - goal), loop.goal_tolerance
+    if not (to_goal <= tol < np.linalg.norm(p - goal) or to_goal < np.linalg.norm(p - goal) - tol):
         return None
-    if any(np.linalg.norm(target - np.asarray(v)) <= loop.explore_visited_radius for v in s.visited):
+    if any(np.linalg.norm(target - np.asarray(v)) <= loop.explore_visited_radius for v in s.approached):
         return None
     result = plan_fn(p, target, risk, planning.proxy_radius, max(planning.region_margin, cost))
     return (target, result) if _moves(result, p, loop.goal_tolerance) else None
@@ -252,6 +264,7 @@ def _explore(s: SupervisorState, time_s: float, *, p, goal, why: str, last: Plan
     elif (approach := _approach(s, p, goal, risk, plan_fn, loop, planning)) is not None:
         target, result = approach
         s.visited = s.visited + (tuple(float(v) for v in target),)
+        s.approached = s.approached + (tuple(float(v) for v in target),)
         plan = path_plan(s.next_id, result, s.segment, subgoal=np.asarray(result.path)[-1],
                          is_proxy=True, reason=f"explore (approach): {why}", explore=True)
         event = f"{head}: approach the goal to {np.round(target, 2).tolist()} ({why})"
@@ -341,8 +354,10 @@ def supervisor_step(
     s.plans_this_segment += 1
     at_final_goal = (result.ok and not result.is_proxy and result.subgoal is not None
                      and np.linalg.norm(p - np.asarray(result.subgoal)) <= loop.goal_tolerance)
-    if _moves(result, p, loop.goal_tolerance) or at_final_goal:
+    if (_moves(result, p, loop.goal_tolerance) and not _recedes(result, p, goal)) or at_final_goal:
         return _accept(s, time_s, result, last)
-    why = result.reason if not result.ok else "proxy subgoal at the current pose (no progress)"
+    why = result.reason if not result.ok else (
+        "proxy subgoal at the current pose (no progress)" if not _moves(result, p, loop.goal_tolerance)
+        else "proxy subgoal no closer to the waypoint than the robot (no progress)")
     return _explore(s, time_s, p=p, goal=goal, why=why, last=last, risk=risk, plan_fn=plan_fn,
                     loop=loop, planning=planning)

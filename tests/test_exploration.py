@@ -4,6 +4,7 @@ lowest score), and the supervisor's exploration on synthetic snapshots: a goal h
 observed space is reached by frontier moves, an enclosed goal ends with "no reachable frontier",
 and the exploration budget is named when it runs out."""
 
+import dataclasses
 import heapq
 import math
 
@@ -93,28 +94,31 @@ def test_selected_frontier_lies_in_the_safe_observed_set_and_has_the_lowest_scor
 def test_escape_path_leaves_the_unsafe_set_never_getting_riskier():
     rng = np.random.default_rng(11)
     grid = GridSpec((0.0, 0.0), 0.25, (12, 10))
-    gamma, escapes = 0.5, 0
+    gamma, escapes, footprint_only = 0.5, 0, 0
     for _ in range(150):
         alpha = rng.uniform(0.0, 1.0, grid.shape)
         observed = rng.uniform(size=grid.shape) < 0.8
-        safe = observed & (alpha >= gamma)
+        # Some cells of alpha >= gamma are kept out by the footprint rule (never-observed space
+        # within the robot's radius): the robot standing on one leaves it too.
+        safe = observed & (alpha >= gamma) & (rng.uniform(size=grid.shape) < 0.8)
         p = rng.uniform(grid.lower, grid.upper)
         s = tuple(grid.world_to_index(p))
         path = escape_path(safe, observed, alpha, grid, p, 8, gamma)
-        allowed = safe | (observed & (alpha >= alpha[s]))
+        floor = min(alpha[s], gamma)  # never riskier than the robot's cell, nor below gamma
+        allowed = safe | (observed & (alpha >= floor))
         cost = _brute_costs(allowed, s, grid.spacing)
-        plannable = alpha[s] >= gamma and observed[s]  # only the footprint rule keeps it out
-        if safe[s] or plannable or not np.isfinite(cost[safe]).any():
+        if safe[s] or not np.isfinite(cost[safe]).any():
             assert path is None
             continue
         escapes += 1
+        footprint_only += bool(alpha[s] >= gamma and observed[s])
         cells = [tuple(c) for c in grid.world_to_index(path)]
         assert cells[0] == s and safe[cells[-1]] and not any(safe[c] for c in cells[:-1])
-        assert all(observed[c] and alpha[c] >= alpha[s] for c in cells[1:-1])  # the last is safe
+        assert all(observed[c] and alpha[c] >= floor for c in cells[1:-1])  # the last is safe
         steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
         assert np.all(steps <= grid.spacing * math.sqrt(2) + 1e-9)  # neighbouring cells
         assert steps.sum() == pytest.approx(cost[safe].min())  # the nearest safe cell
-    assert escapes > 30
+    assert escapes > 30 and footprint_only > 3
 
 
 def test_nearest_to_goal_is_the_reachable_safe_cell_nearest_the_goal():
@@ -289,3 +293,52 @@ def test_supervisor_standing_in_the_unsafe_set_first_leaves_it():
     assert s.plan.kind == PlanKind.PATH and s.plan.explore and "escape" in s.events[-1][1]
     end = tuple(GRID.world_to_index(s.plan.path[-1]))
     assert safe[end] and np.linalg.norm(s.plan.path[-1] - [2.0, 0.0]) == pytest.approx(0.75, abs=0.01)
+
+
+# ---- the supervisor with the real planner (cores.plan_local_path) ------------------------------
+def _disc_room(goal_alpha_gap: float):
+    """A 6 x 2 m room, all observed free, with a post of radius 0.3 m at (4, 1): alpha is the
+    distance to the post's surface, so the goal (4, 1.6) sits `goal_alpha_gap` metres inside the
+    unsafe band, and the safest cells lie ever farther from the goal."""
+    from drake_riskview.config import Scenario
+
+    sc = Scenario()
+    sc.planning.gamma = 0.3 + goal_alpha_gap
+    sc.planning.waypoint_spacing = 0.5
+    grid = GridSpec((0.0, 0.0), 0.1, (61, 21))
+    alpha = np.linalg.norm(grid.points() - [4.0, 1.0], axis=1).reshape(grid.shape) - 0.3
+    free = np.ones(grid.shape, bool)
+    risk = RiskSnapshot(grid=grid, alpha=alpha, safe=alpha >= sc.planning.gamma, threshold=sc.planning.gamma,
+                        observed_free=free, map_version=1, capture_count=1)
+    return sc, risk
+
+
+def test_an_unsafe_goal_is_reached_within_tolerance_without_backing_away_from_it():
+    # The goal cell stays unsafe (alpha 0.3 < gamma 0.35), but safe cells lie within the goal
+    # tolerance of it. The paper's proxy (argmax alpha in the ball) lies farther out, and a δ
+    # widened by retries picks cells ever farther from the goal: those are no progress; the
+    # robot approaches the safe cell nearest the goal instead and reaches the waypoint.
+    import functools
+
+    from drake_riskview.cores import plan_local_path
+
+    sc, risk = _disc_room(0.05)
+    plan_fn = functools.partial(plan_local_path, scenario=sc)
+    reference, goal = np.array([[1.0, 1.0], [4.0, 1.6]]), np.array([4.0, 1.6])
+    s, pose, dists = SupervisorState(), np.array([1.0, 1.0, 0.0]), []
+    for captures in range(1, 40):
+        s = supervisor_step(s, time_s=0.0, reference=reference, pose=pose, risk=risk,
+                            progress=Progress(done_plan_id=s.plan.plan_id if s.plan else 0,
+                                              captures_requested=captures),
+                            plan_fn=plan_fn, loop=LoopConfig(seed_views=2), planning=sc.planning)
+        if s.phase != SupervisorPhase.RUNNING:
+            break
+        if s.plan.kind == PlanKind.PATH:
+            cells = risk.grid.world_to_index(s.plan.path)
+            assert np.all(risk.safe[tuple(cells.T)])  # never outside Q^f
+            pose = np.array([*s.plan.path[-1], 0.0])
+            dists.append(np.linalg.norm(pose[:2] - goal))
+        risk = dataclasses.replace(risk, capture_count=captures + 1)
+    assert s.phase == SupervisorPhase.GOAL_REACHED, s.events
+    assert np.all(np.diff(dists) < 0), dists  # every move brings the robot closer to the goal
+    assert any("approach the goal" in e for _, e in s.events)

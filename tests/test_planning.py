@@ -304,3 +304,40 @@ def test_paper_mask_is_balls_at_the_camera_height_with_its_betas():
     np.testing.assert_array_equal(m.contains(pts), [True, False, False, True])
     cyl = path_mask(path, alpha, dataclasses.replace(sc.planning, mask_shape="cylinder"), camera_height=h)
     np.testing.assert_array_equal(cyl.contains(pts), [True, True, True, True])
+
+
+def test_a_given_safe_set_is_the_whole_rule_path_proxy_and_goal_test():
+    """With the loop's Q^f (stricter than alpha >= gamma & observed free: the footprint rule),
+    the plan equals the plan on a field where every cell outside Q^f is unsafe: no path cell but
+    the start, and no (proxy) subgoal, lies outside it, whatever alpha says there."""
+    rng = np.random.default_rng(3)
+    grid = GridSpec((0.0, 0.0), 0.1, (30, 24))
+    cfg = dataclasses.replace(CFG, gamma=0.3, region_margin=1.0, proxy_radius=0.8)
+    outcomes = set()
+    for _ in range(60):
+        alpha = rng.uniform(0.0, 1.0, grid.shape)
+        alpha[:, 10:14] = rng.uniform(0.6, 1.0, (30, 4))  # a corridor along x, mostly safe
+        observed = rng.uniform(size=grid.shape) < 0.95
+        safe = (alpha >= cfg.gamma) & observed & (rng.uniform(size=grid.shape) < 0.85)
+        start, goal = np.array([0.2, 1.2]), rng.uniform([1.0, 0.2], [2.8, 2.2])
+        got = plan_segment(alpha, grid, start, goal, cfg, observed_free=observed, safe=safe)
+        want = plan_segment(np.where(safe, alpha, 0.0), grid, start, goal, cfg)
+        assert got.status is want.status and got.is_proxy == want.is_proxy
+        np.testing.assert_array_equal(got.path, want.path)
+        if got.ok:
+            cells = grid.world_to_index(got.path[1:])
+            assert np.all(safe[tuple(cells.T)]) and safe[tuple(grid.world_to_index(got.subgoal))]
+        outcomes.add(got.status)
+    assert {PlanStatus.OK, PlanStatus.PROXY} <= outcomes
+
+
+def test_no_proxy_reason_names_the_footprint_when_alpha_and_observation_allow_the_goal():
+    grid, alpha = field_with_wall(gap=True)
+    safe = alpha >= CFG.gamma
+    goal = np.array([5.0, 1.0])
+    safe[np.linalg.norm(grid.points() - goal, axis=1).reshape(grid.shape) <= 0.5] = False
+    plan = plan_segment(alpha, grid, [1.0, 1.0], goal, dataclasses.replace(CFG, proxy_radius=0.3),
+                        safe=safe)
+    assert plan.status is PlanStatus.NO_PROXY and "footprint" in plan.reason, plan.reason
+    with pytest.raises(InputError, match="safe has shape"):
+        plan_segment(alpha, grid, [1.0, 1.0], goal, CFG, safe=safe[:-1])
