@@ -502,6 +502,17 @@ def office_floor_sdf() -> Path:
                            [_floor(x0, y0, x1, y1, "floor_tile")])
 
 
+def cached_box_world(name: str, prefix: str, boxes: list[BoxSpec]) -> Path:
+    """The SDF of `boxes` (`write_box_world`) in the cache, written once. Keyed by the content,
+    so a changed generator never reuses a stale cache, and by this checkout's textures folder:
+    the MTL files point at it by relative path, and checkouts elsewhere share the cache."""
+    key = hashlib.sha256(repr((boxes, str(TEXTURES_DIR.resolve()))).encode()).hexdigest()[:16]
+    sdf = CACHE_DIR / name / f"{prefix}{key}" / f"{name}.sdf"
+    if not sdf.is_file():
+        write_box_world(sdf.parent, name, boxes)
+    return sdf
+
+
 def scene_model_files(scenario: Scenario) -> list[Path]:
     """The model files that make up the scenario's scene, generating cached ones as needed."""
     sc: SceneConfig = scenario.scene
@@ -515,20 +526,9 @@ def scene_model_files(scenario: Scenario) -> list[Path]:
         if len(sc.procedural_size) != 2:
             raise SceneError(f"scene.procedural_size must be [x, y] metres, got {sc.procedural_size}")
         boxes = procedural_apartment_boxes(sc.seed, sc.procedural_size, sc.procedural_rooms)
-        # Keyed by the generated content, so a changed generator never reuses a stale cache.
-        key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
-        d = CACHE_DIR / "procedural" / f"seed{sc.seed}_{key}"
-        sdf = d / "procedural.sdf"
-        if not sdf.is_file():
-            write_box_world(d, "procedural", boxes)
-        return [sdf]
+        return [cached_box_world("procedural", f"seed{sc.seed}_", boxes)]
     if sc.kind == "house":
-        boxes = house_boxes(house_layout(sc.house_size, sc.house_hall))
-        key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
-        sdf = CACHE_DIR / "house" / key / "house.sdf"
-        if not sdf.is_file():
-            write_box_world(sdf.parent, "house", boxes)
-        return [sdf]
+        return [cached_box_world("house", "", house_boxes(house_layout(sc.house_size, sc.house_hall)))]
     if sc.kind in FILE_SCENE_KINDS:
         path = resolve_path(scenario, sc.file)
         if not path.is_file():

@@ -346,9 +346,8 @@ def serial_sweep(tmp_path_factory):
 
 def _assert_same_records(serial, ray):
     assert [r["seed"] for r in ray] == [0, 1]
-    assert any(r["status"] == "goal_reached" for r in serial), serial
     for a, b in zip(serial, ray):
-        assert a["status"] in ("goal_reached", "unreachable") and not a["error"], a
+        assert a["status"] == "goal_reached" and not a["error"], a
         assert a["eval"]["paths"]["ours"]["path_length_m"] > 0
         na, nb = _numbers(a), _numbers(b)
         assert na.keys() == nb.keys()

@@ -200,3 +200,19 @@ def test_house_large_reference_path_is_long_crosses_the_hall_and_is_feasible():
     for a, b in itertools.pairwise(w):
         sp = shortest_path(sgt.grid, sgt.occupied, a, b)
         assert sp is not None and sp.length < 1.6 * np.linalg.norm(b - a) + 1.0
+
+
+def test_cached_box_world_textures_resolve_and_other_checkouts_get_their_own(tmp_path, monkeypatch):
+    # The MTLs point at the textures folder by relative path; a cache shared with a checkout
+    # elsewhere (another textures folder) must not hand this one MTLs that point at nothing.
+    import re
+
+    monkeypatch.setattr(scenes, "CACHE_DIR", tmp_path / "cache")
+    boxes = [scenes._floor(0, 0, 2, 2, "floor_tile")]
+    sdf = scenes.cached_box_world("procedural", "seed0_", boxes)
+    assert scenes.cached_box_world("procedural", "seed0_", boxes) == sdf  # cached
+    for mtl in (sdf.parent / "meshes").glob("*.mtl"):
+        png = re.search(r"map_Kd (\S+)", mtl.read_text()).group(1)
+        assert (mtl.parent / png).is_file(), png
+    monkeypatch.setattr(scenes, "TEXTURES_DIR", tmp_path / "elsewhere" / "textures")
+    assert scenes.cached_box_world("procedural", "seed0_", boxes) != sdf
