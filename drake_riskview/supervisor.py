@@ -186,7 +186,9 @@ def _approach(s: SupervisorState, p, goal, risk: RiskSnapshot, plan_fn: PlanFn,
     if any(np.linalg.norm(target - np.asarray(v)) <= loop.explore_visited_radius for v in s.approached):
         return None
     result = plan_fn(p, target, risk, planning.proxy_radius, max(planning.region_margin, cost))
-    return (target, result) if _moves(result, p, loop.goal_tolerance) else None
+    # Any move: a short one may be the last step into the goal's tolerance (the base stops on
+    # the path's end), and a gain beyond the tolerance is longer than it anyway.
+    return (target, result) if _moves(result, p, 0.0) else None
 
 
 def _frontier_move(s: SupervisorState, *, p, goal, risk: RiskSnapshot, plan_fn: PlanFn,

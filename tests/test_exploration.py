@@ -342,3 +342,25 @@ def test_an_unsafe_goal_is_reached_within_tolerance_without_backing_away_from_it
     assert s.phase == SupervisorPhase.GOAL_REACHED, s.events
     assert np.all(np.diff(dists) < 0), dists  # every move brings the robot closer to the goal
     assert any("approach the goal" in e for _, e in s.events)
+
+
+def test_a_last_short_approach_into_the_goal_tolerance_is_taken():
+    # The robot stands 0.35 m from the unsafe goal after a look-around; the safe cell nearest
+    # the goal lies 0.1 m from it but only 0.25 m (less than the tolerance) from the robot.
+    import functools
+
+    from drake_riskview.cores import plan_local_path
+
+    sc, risk = _disc_room(0.05)
+    reference, pose = np.array([[1.0, 1.0], [4.0, 1.6]]), np.array([4.0, 1.95, 0.0])
+    look = PlanSnapshot(plan_id=3, kind=PlanKind.LOOK, path=np.zeros((0, 2)), segment=1)
+    s = SupervisorState(plan=look, next_id=4)
+    for plan_id in (3, 4):
+        s = supervisor_step(s, time_s=0.0, reference=reference, pose=pose, risk=risk,
+                            progress=Progress(done_plan_id=plan_id, captures_requested=1),
+                            plan_fn=functools.partial(plan_local_path, scenario=sc), loop=LoopConfig(),
+                            planning=sc.planning)
+        if s.plan.kind == PlanKind.PATH:
+            pose = np.array([*s.plan.path[-1], 0.0])
+    assert s.phase == SupervisorPhase.GOAL_REACHED, s.events
+    assert any("approach the goal to [4.0, 1.7]" in e for _, e in s.events), s.events
