@@ -741,7 +741,9 @@ def validate_scenario(s: Scenario, where: str = "<scenario>") -> None:
         bad("risk.epsilon", f"must be in (0, 1), got {s.risk.epsilon}")
     if s.risk.mode not in RISK_MODES:
         bad("risk.mode", f"is {s.risk.mode!r}; use {one_of(RISK_MODES)}")
-    margin = s.robot.radius + s.risk.grid_spacing / math.sqrt(2)
+    from drake_riskview.planning import footprint_reach
+
+    margin = footprint_reach(s.robot.radius, s.risk.grid_spacing)
     if s.risk.unknown_is_unsafe and s.loop.frontier_reach <= margin:
         bad("loop.frontier_reach", f"is {s.loop.frontier_reach} m but the safe set keeps robot.radius "
             f"+ risk.grid_spacing/sqrt(2) = {margin:.3f} m from unknown space, so no safe cell "

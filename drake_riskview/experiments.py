@@ -440,13 +440,16 @@ def evaluate_run(scenario: Scenario, run_dir, cfg: EvalConfig, *, seed: int = 0,
 
 def planner_clearance(scenario: Scenario) -> float:
     """Metres: the clearance from scene surfaces that the planner's safe set demands of the
-    robot's centre: the body radius, and α ≥ `planning.safe_threshold` (γ, or radius + γ when
-    γ is a margin beyond the body), α being the centre's (risk-adjusted) distance to the nearest
-    surface."""
-    from drake_riskview.planning import safe_threshold
+    robot's centre: α ≥ `planning.safe_threshold` (γ, or radius + γ when γ is a margin beyond
+    the body), α being the centre's (risk-adjusted) distance to the nearest surface, and the
+    body's radius; with ``risk.unknown_is_unsafe`` the footprint rule's reach instead of the bare
+    radius (`planning.footprint_reach`: no cell holding a surface within radius + h/√2), the
+    same rule applied to the true surfaces."""
+    from drake_riskview.planning import footprint_reach, safe_threshold
 
     r = scenario.robot.radius
-    return max(r, safe_threshold(scenario.planning, r))
+    body = footprint_reach(r, scenario.risk.grid_spacing) if scenario.risk.unknown_is_unsafe else r
+    return max(body, safe_threshold(scenario.planning, r))
 
 
 def gt_safe_path_exists(gt, scenario: Scenario) -> bool:
@@ -942,7 +945,8 @@ _TITLES = {
     "timings": "Per-stage timings (seconds per run, mean over seeds; loop stages from the run, "
                "eval_* from the evaluation).",
     "goals": "Goal reaching against the ground truth: goal_rate = goal reached / runs whose ground "
-             "truth has a start-goal path with clearance >= max(robot radius, gamma) (the planner's); "
+             "truth has a start-goal path with the planner's clearance (the safe threshold, and the "
+             "footprint rule's radius + h/sqrt(2)); "
              "correct_refusal: not reached and no such path; false_unreachable: stopped unreachable "
              "although one exists; missed: not reached for another reason although one exists.",
     "failures": "Runs that did not reach the goal or had errors (the sweep went on).",

@@ -508,13 +508,18 @@ def footprint_clear(free: np.ndarray, blocked: np.ndarray | None, grid: GridSpec
     free = np.asarray(free, dtype=bool)
     if blocked is None or np.shape(blocked) != free.shape:
         blocked = ~free
-    # Conservative in the cell size: a blocked cell whose square can reach into the footprint,
-    # i.e. whose centre lies within radius + h/√2 (half the cell diagonal), blocks the cell.
-    reach = radius + grid.spacing * math.sqrt(0.5)
+    reach = footprint_reach(radius, grid.spacing)
     n = int(np.ceil(reach / grid.spacing))
     ii, jj = np.mgrid[-n:n + 1, -n:n + 1]
     disk = (ii**2 + jj**2) * grid.spacing**2 <= reach**2 + 1e-12
     return free & ~ndimage.binary_dilation(blocked, structure=disk)
+
+
+def footprint_reach(radius: float, spacing: float) -> float:
+    """Metres: a blocked cell whose centre lies this close to a cell's centre blocks it (the
+    robot's radius + half the cell diagonal: conservative in the cell size, any blocked square
+    that can reach into the footprint counts)."""
+    return float(radius) + float(spacing) * math.sqrt(0.5)
 
 
 def _chord_inside(a: np.ndarray, b: np.ndarray, ok: np.ndarray, grid: GridSpec) -> bool:

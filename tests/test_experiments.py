@@ -228,14 +228,22 @@ def _gap_world(gap: float):
 
 @pytest.mark.parametrize("gamma", [0.2, 0.45])
 def test_gt_safe_path_needs_the_planners_clearance_through_the_gap(gamma):
-    """The gap's half width against max(radius, gamma): through a 0.8 m gap the centre keeps at
-    most 0.4 m from the wall ends, enough for gamma = 0.2 (radius 0.25), not for gamma = 0.45."""
+    """The gap's half width against max(footprint reach, gamma): through a 0.8 m gap the centre
+    keeps at most 0.4 m from the wall ends, enough for gamma = 0.2 (radius 0.25 + h/sqrt(2) =
+    0.32 m), not for gamma = 0.45. Without the footprint rule the body needs its radius alone."""
+    import dataclasses
+
     from drake_riskview.config import Scenario
 
     sc = Scenario()
     sc.reference_waypoints = [[0.8, 1.5], [3.2, 1.5]]
-    sc.robot.radius, sc.planning.gamma = 0.25, gamma
-    assert X.planner_clearance(sc) == max(0.25, gamma)
+    sc.robot.radius, sc.planning.gamma, sc.risk.grid_spacing = 0.25, gamma, 0.1
+    assert X.planner_clearance(sc) == pytest.approx(max(0.25 + 0.1 / math.sqrt(2), gamma))
+    no_footprint = dataclasses.replace(sc, risk=dataclasses.replace(sc.risk, unknown_is_unsafe=False))
+    assert X.planner_clearance(no_footprint) == max(0.25, gamma)
+    # A 0.6 m gap (0.3 m each side) fits the bare body but not the footprint rule's reach.
+    assert X.gt_safe_path_exists(_gap_world(0.6), sc) is False
+    assert X.gt_safe_path_exists(_gap_world(0.6), no_footprint) is (gamma < 0.3)
     gt = _gap_world(0.8)
     assert X.gt_safe_path_exists(gt, sc) is (gamma < 0.4)
     assert X.gt_safe_path_exists(_gap_world(1.2), sc) is True  # 0.6 m each side

@@ -1,6 +1,6 @@
 # Goal reaching over the shipped scenes x five seeds: each run that does not reach the goal is
 # classified against the ground truth (is there a start-goal path with clearance >=
-# max(robot radius, gamma)?). results.json holds goal_rate (goal reached / runs with such a
+# experiments.planner_clearance: the safe threshold, and the footprint rule's radius + h/sqrt(2)?). results.json holds goal_rate (goal reached / runs with such a
 # path; target 1.0) and false_unreachable (runs stopped unreachable although one exists;
 # target 0) per scene; tables.md has the "goals" table. The evaluation skips the image-quality
 # and NBV re-scoring parts (see paper.yaml for those). --quick: a smaller camera and no NBV
