@@ -364,3 +364,49 @@ def test_a_last_short_approach_into_the_goal_tolerance_is_taken():
             pose = np.array([*s.plan.path[-1], 0.0])
     assert s.phase == SupervisorPhase.GOAL_REACHED, s.events
     assert any("approach the goal to [4.0, 1.7]" in e for _, e in s.events), s.events
+
+
+def test_every_path_the_supervisor_commands_stays_in_the_snapshots_safe_set():
+    # Random rooms with the real planner: Q^f is the footprint-aware set (safe_set with the
+    # observed-free mask and the robot's radius), stricter than alpha >= gamma & observed free.
+    # Whatever the supervisor commands (plans, proxies, approaches, frontier moves) keeps every
+    # waypoint in Q^f; only an escape may start outside it.
+    import functools
+
+    from drake_riskview.config import Scenario
+    from drake_riskview.cores import plan_local_path
+    from drake_riskview.planning import safe_set
+
+    rng = np.random.default_rng(4)
+    grid = GridSpec((0.0, 0.0), 0.1, (40, 30))
+    sc = Scenario()
+    sc.planning.gamma, sc.robot.radius = 0.3, 0.15
+    plan_fn = functools.partial(plan_local_path, scenario=sc)
+    paths = 0
+    for _ in range(12):
+        posts = rng.uniform([0.0, 0.0], [4.0, 3.0], (6, 2))
+        alpha = np.min(np.linalg.norm(grid.points()[:, None] - posts[None], axis=-1), axis=1)
+        alpha = alpha.reshape(grid.shape) - 0.1
+        free = np.linalg.norm(grid.points() - rng.uniform([1.0, 1.0], [3.0, 2.0]), axis=1) < 1.6
+        free = free.reshape(grid.shape)
+        safe = safe_set(alpha, 0.3, grid, observed_free=free, radius=0.15)
+        if not safe.any():
+            continue
+        risk = RiskSnapshot(grid=grid, alpha=alpha, safe=safe, threshold=0.3, observed_free=free,
+                            map_version=1, capture_count=1)
+        start = grid.index_to_world(np.argwhere(safe)[rng.integers(safe.sum())])
+        reference = np.array([start, rng.uniform([0.2, 0.2], [3.8, 2.8])])
+        s, pose = SupervisorState(), np.array([*start, 0.0])
+        for captures in range(1, 30):
+            s = supervisor_step(s, time_s=0.0, reference=reference, pose=pose, risk=risk,
+                                progress=Progress(done_plan_id=s.plan.plan_id if s.plan else 0,
+                                                  captures_requested=captures),
+                                plan_fn=plan_fn, loop=LoopConfig(seed_views=2), planning=sc.planning)
+            if s.phase != SupervisorPhase.RUNNING:
+                break
+            if s.plan.kind == PlanKind.PATH:
+                cells = grid.world_to_index(s.plan.path)
+                assert np.all(safe[tuple(cells.T)]), s.events[-1]
+                pose, paths = np.array([*s.plan.path[-1], 0.0]), paths + 1
+            risk = dataclasses.replace(risk, capture_count=captures + 1)
+    assert paths > 10
