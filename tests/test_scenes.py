@@ -215,3 +215,4 @@ def test_house_large_reference_path_is_long_crosses_the_hall_and_is_feasible():
     for a, b in itertools.pairwise(w):
         sp = shortest_path(sgt.grid, sgt.occupied, a, b)
         assert sp is not None and sp.length < 1.6 * np.linalg.norm(b - a) + 1.0
+
