@@ -313,20 +313,17 @@ def _disc_room(goal_alpha_gap: float):
     return sc, risk
 
 
-def test_an_unsafe_goal_is_reached_within_tolerance_without_backing_away_from_it():
-    # The goal cell stays unsafe (alpha 0.3 < gamma 0.35), but safe cells lie within the goal
-    # tolerance of it. The paper's proxy (argmax alpha in the ball) lies farther out, and a δ
-    # widened by retries picks cells ever farther from the goal: those are no progress; the
-    # robot approaches the safe cell nearest the goal instead and reaches the waypoint.
+def _drive_real_planner(sc, risk: RiskSnapshot, reference, steps: int):
+    """Run the supervisor with `cores.plan_local_path` on a fixed map, executing each plan at
+    once; every commanded PATH must keep its waypoints in the snapshot's safe set. -> (final
+    state, the PATH ends [2] metres in order)."""
     import functools
 
     from drake_riskview.cores import plan_local_path
 
-    sc, risk = _disc_room(0.05)
     plan_fn = functools.partial(plan_local_path, scenario=sc)
-    reference, goal = np.array([[1.0, 1.0], [4.0, 1.6]]), np.array([4.0, 1.6])
-    s, pose, dists = SupervisorState(), np.array([1.0, 1.0, 0.0]), []
-    for captures in range(1, 40):
+    s, pose, ends = SupervisorState(), np.array([*reference[0], 0.0]), []
+    for captures in range(1, steps):
         s = supervisor_step(s, time_s=0.0, reference=reference, pose=pose, risk=risk,
                             progress=Progress(done_plan_id=s.plan.plan_id if s.plan else 0,
                                               captures_requested=captures),
@@ -335,10 +332,22 @@ def test_an_unsafe_goal_is_reached_within_tolerance_without_backing_away_from_it
             break
         if s.plan.kind == PlanKind.PATH:
             cells = risk.grid.world_to_index(s.plan.path)
-            assert np.all(risk.safe[tuple(cells.T)])  # never outside Q^f
+            assert np.all(risk.safe[tuple(cells.T)]), s.events[-1]  # never outside Q^f
             pose = np.array([*s.plan.path[-1], 0.0])
-            dists.append(np.linalg.norm(pose[:2] - goal))
+            ends.append(pose[:2])
         risk = dataclasses.replace(risk, capture_count=captures + 1)
+    return s, ends
+
+
+def test_an_unsafe_goal_is_reached_within_tolerance_without_backing_away_from_it():
+    # The goal cell stays unsafe (alpha 0.3 < gamma 0.35), but safe cells lie within the goal
+    # tolerance of it. The paper's proxy (argmax alpha in the ball) lies farther out, and a δ
+    # widened by retries picks cells ever farther from the goal: those are no progress; the
+    # robot approaches the safe cell nearest the goal instead and reaches the waypoint.
+    sc, risk = _disc_room(0.05)
+    reference, goal = np.array([[1.0, 1.0], [4.0, 1.6]]), np.array([4.0, 1.6])
+    s, ends = _drive_real_planner(sc, risk, reference, steps=40)
+    dists = [np.linalg.norm(e - goal) for e in ends]
     assert s.phase == SupervisorPhase.GOAL_REACHED, s.events
     assert np.all(np.diff(dists) < 0), dists  # every move brings the robot closer to the goal
     assert any("approach the goal" in e for _, e in s.events)
@@ -370,18 +379,14 @@ def test_every_path_the_supervisor_commands_stays_in_the_snapshots_safe_set():
     # Random rooms with the real planner: Q^f is the footprint-aware set (safe_set with the
     # observed-free mask and the robot's radius), stricter than alpha >= gamma & observed free.
     # Whatever the supervisor commands (plans, proxies, approaches, frontier moves) keeps every
-    # waypoint in Q^f; only an escape may start outside it.
-    import functools
-
+    # waypoint in Q^f (the map is fixed, so the robot never has to escape from outside it).
     from drake_riskview.config import Scenario
-    from drake_riskview.cores import plan_local_path
     from drake_riskview.planning import safe_set
 
     rng = np.random.default_rng(4)
     grid = GridSpec((0.0, 0.0), 0.1, (40, 30))
     sc = Scenario()
     sc.planning.gamma, sc.robot.radius = 0.3, 0.15
-    plan_fn = functools.partial(plan_local_path, scenario=sc)
     paths = 0
     for _ in range(12):
         posts = rng.uniform([0.0, 0.0], [4.0, 3.0], (6, 2))
@@ -396,17 +401,5 @@ def test_every_path_the_supervisor_commands_stays_in_the_snapshots_safe_set():
                             map_version=1, capture_count=1)
         start = grid.index_to_world(np.argwhere(safe)[rng.integers(safe.sum())])
         reference = np.array([start, rng.uniform([0.2, 0.2], [3.8, 2.8])])
-        s, pose = SupervisorState(), np.array([*start, 0.0])
-        for captures in range(1, 30):
-            s = supervisor_step(s, time_s=0.0, reference=reference, pose=pose, risk=risk,
-                                progress=Progress(done_plan_id=s.plan.plan_id if s.plan else 0,
-                                                  captures_requested=captures),
-                                plan_fn=plan_fn, loop=LoopConfig(seed_views=2), planning=sc.planning)
-            if s.phase != SupervisorPhase.RUNNING:
-                break
-            if s.plan.kind == PlanKind.PATH:
-                cells = grid.world_to_index(s.plan.path)
-                assert np.all(safe[tuple(cells.T)]), s.events[-1]
-                pose, paths = np.array([*s.plan.path[-1], 0.0]), paths + 1
-            risk = dataclasses.replace(risk, capture_count=captures + 1)
+        paths += len(_drive_real_planner(sc, risk, reference, steps=30)[1])
     assert paths > 10
