@@ -199,6 +199,24 @@ class LocalRiskField:
         idx = np.floor((p_W - self.grid3.lower) / self.grid3.spacing + 0.5).astype(np.int64) // self._tile
         return np.clip(idx, 0, np.asarray(self._tiles_shape) - 1)
 
+    def _in_crop(self, p_W: np.ndarray, crop: np.ndarray) -> np.ndarray:
+        """[M] bool: world points p_W [M, 3] metres in a tile of `crop` [tiles] bool. Points
+        outside the crop's bounding box are rejected first (a few comparisons per point), so the
+        per-point tile lookup is paid near the crop only: the work tracks the crop, not the map."""
+        out = np.zeros(len(p_W), dtype=bool)
+        tiles = np.argwhere(crop)
+        if len(tiles) == 0:
+            return out
+        edge = self._tile * self.grid3.spacing
+        t0, t1 = tiles.min(axis=0), tiles.max(axis=0)
+        # Points beyond the lattice fall into its edge tiles (`_tile_of` clips): no bound there.
+        lo = np.where(t0 > 0, self.grid3.lower + t0 * edge - self.grid3.spacing, -np.inf)
+        hi = np.where(t1 < np.asarray(self._tiles_shape) - 1,
+                      self.grid3.lower + (t1 + 1) * edge + self.grid3.spacing, np.inf)
+        near = np.nonzero(np.all((p_W[:, :2] >= lo[:2]) & (p_W[:, :2] <= hi[:2]), axis=1))[0]
+        out[near] = crop[tuple(self._tile_of(p_W[near]).T)]
+        return out
+
     def _box_tiles(self, i0: np.ndarray, i1: np.ndarray):
         """(tile key, tile slice, box slice) for every tile overlapping the vertex box [i0, i1]."""
         t0, t1 = i0 // self._tile, i1 // self._tile
@@ -293,7 +311,7 @@ class LocalRiskField:
         keep = obstacle_mask(means, scales, opacities, self.cfg, ground=self.ground)
         self._read(i0, i1, allocate=True)
         crop = self._crop_mask(float(scales[keep].max()) if keep.any() else 0.0)
-        keep &= crop[tuple(self._tile_of(means).T)]
+        keep &= self._in_crop(means, crop)
         q = quats[keep] if (quats is not None and self.cfg.anisotropic) else None
         if self._layer_z is None:
             new = SplatSet(means[keep], scales[keep], opacities[keep], q, self.cfg, ground=self.ground)
