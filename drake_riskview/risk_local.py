@@ -213,7 +213,8 @@ class LocalRiskField:
         lo = np.where(t0 > 0, self.grid3.lower + t0 * edge - self.grid3.spacing, -np.inf)
         hi = np.where(t1 < np.asarray(self._tiles_shape) - 1,
                       self.grid3.lower + (t1 + 1) * edge + self.grid3.spacing, np.inf)
-        near = np.nonzero(np.all((p_W[:, :2] >= lo[:2]) & (p_W[:, :2] <= hi[:2]), axis=1))[0]
+        x, y = p_W[:, 0], p_W[:, 1]
+        near = np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
         out[near] = crop[tuple(self._tile_of(p_W[near]).T)]
         return out
 
