@@ -12,6 +12,9 @@ front to back, w = α T. These kernels compute the same numbers as the torch ops
 - `composite_backward`: the first-order gradient of a loss w.r.t. the splat features, summed
   over each splat's pairs (the 3DGS backward: ∂L/∂α from the weights after each pair,
   recovered from the pixel's total).
+- `fisher_pairs`: the Fisher diagonal's per-pair chain rule (fisher.py), in one pass;
+- `project_isotropic` / `project_isotropic_backward`: `render.project_gaussians`' EWA projection
+  of isotropic splats and its first-order backward.
 
 Only first-order: a backward that must itself be differentiated (create_graph) uses the torch ops.
 """
@@ -90,8 +93,8 @@ def enumerate_pairs(
     H: int, W: int, sigma_extent: float, min_alpha: float, slack: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(offsets [H·W + 1], sid [M]) int64: the pairs of pixel p are sid[offsets[p]:offsets[p+1]],
-    in splat (= depth) order. The same superset of the rule-passing pairs as
-    `render._enumerate_pairs` (exact column interval per ellipse row, plus `slack`)."""
+    in splat (= depth) order: a superset of the rule-passing pairs (the exact column interval
+    of each ellipse row, plus `slack`)."""
     return _enumerate_kernel(np.ascontiguousarray(mean2d), np.ascontiguousarray(cov_yy),
                              np.ascontiguousarray(conic), np.ascontiguousarray(opac), int(H), int(W),
                              float(sigma_extent) ** 2, float(min_alpha), float(slack))
@@ -287,43 +290,45 @@ def _clamped(x, z, lim_neg, lim_pos):
     return x, False
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _iso_terms(x, y, z, M, cam):
+    """The projection's terms at the camera-frame point (x, y, z): J = [[a, 0, b], [0, c, d]] at
+    the view-clamped point, the rows m0, m1 of J M and q = (J M Jᵀ)_{00, 01, 11};
+    -> (a, b, c, d, xc, x clamped?, yc, y clamped?, m0, m1, q00, q01, q11)."""
+    fx, fy = cam[0], cam[1]
+    xc, x_clamped = _clamped(x, z, cam[4], cam[5])
+    yc, y_clamped = _clamped(y, z, cam[6], cam[7])
+    a, c = fx / z, fy / z
+    b, d = -fx * xc / (z * z), -fy * yc / (z * z)
+    m0 = (a * M[0, 0] + b * M[2, 0], a * M[0, 1] + b * M[2, 1], a * M[0, 2] + b * M[2, 2])
+    m1 = (c * M[1, 0] + d * M[2, 0], c * M[1, 1] + d * M[2, 1], c * M[1, 2] + d * M[2, 2])
+    q00, q01, q11 = m0[0] * a + m0[2] * b, m0[1] * c + m0[2] * d, m1[1] * c + m1[2] * d
+    return a, b, c, d, xc, x_clamped, yc, y_clamped, m0, m1, q00, q01, q11
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _project_iso_kernel(p_C, s, M, cam, eps2d, mean2d, cov2d, conic):
-    """Per splat: J = [[a, 0, b], [0, c, d]] at the view-clamped point, Σ = s² J M Jᵀ + eps I."""
-    fx, fy, cx, cy, lxn, lxp, lyn, lyp = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+def _project_iso_kernel(p_C, s, M, cam, mean2d, cov2d, conic):
+    """Per splat: Σ = s² J M Jᵀ + eps I (`_iso_terms`), its inverse, and the projected mean."""
     for i in range(p_C.shape[0]):
         x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
-        xc = _clamped(x, z, lxn, lxp)[0]
-        yc = _clamped(y, z, lyn, lyp)[0]
-        a, c = fx / z, fy / z
-        b, d = -fx * xc / (z * z), -fy * yc / (z * z)
-        # J M Jᵀ for J rows j0 = (a, 0, b), j1 = (0, c, d).
+        a, _, c, _, _, _, _, _, _, _, q00, q01, q11 = _iso_terms(x, y, z, M, cam)
         s2 = s[i] * s[i]
-        m0 = (a * M[0, 0] + b * M[2, 0], a * M[0, 1] + b * M[2, 1], a * M[0, 2] + b * M[2, 2])
-        m1 = (c * M[1, 0] + d * M[2, 0], c * M[1, 1] + d * M[2, 1], c * M[1, 2] + d * M[2, 2])
-        sxx = s2 * (m0[0] * a + m0[2] * b) + eps2d
-        sxy = s2 * (m0[1] * c + m0[2] * d)
-        syy = s2 * (m1[1] * c + m1[2] * d) + eps2d
+        sxx, sxy, syy = s2 * q00 + cam[8], s2 * q01, s2 * q11 + cam[8]
         det = sxx * syy - sxy * sxy
-        mean2d[i, 0], mean2d[i, 1] = a * x + cx, c * y + cy
+        mean2d[i, 0], mean2d[i, 1] = a * x + cam[2], c * y + cam[3]
         cov2d[i, 0], cov2d[i, 1], cov2d[i, 2] = sxx, sxy, syy
         conic[i, 0], conic[i, 1], conic[i, 2] = syy / det, -sxy / det, sxx / det
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_depth, g_p, g_s):
-    """g_p [n, 3] = ∂L/∂p_C and g_s [n] = ∂L/∂s of `_project_iso_kernel`'s mean2d, conic and depth
-    (cov2d carries no gradient: the pairs' enumeration reads it detached)."""
-    fx, fy, lxn, lxp, lyn, lyp = cam[0], cam[1], cam[4], cam[5], cam[6], cam[7]
+def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_p, g_s):
+    """g_p [n, 3] = ∂L/∂p_C and g_s [n] = ∂L/∂s of `_project_iso_kernel`'s mean2d and conic
+    (cov2d carries no gradient: the pairs' enumeration reads it detached; the depth z is p_C's
+    own column, differentiated by the caller)."""
+    fx, fy = cam[0], cam[1]
     for i in range(p_C.shape[0]):
         x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
-        xc, x_clamped = _clamped(x, z, lxn, lxp)
-        yc, y_clamped = _clamped(y, z, lyn, lyp)
-        a, c = fx / z, fy / z
-        b, d = -fx * xc / (z * z), -fy * yc / (z * z)
-        m0 = (a * M[0, 0] + b * M[2, 0], a * M[0, 1] + b * M[2, 1], a * M[0, 2] + b * M[2, 2])
-        m1 = (c * M[1, 0] + d * M[2, 0], c * M[1, 1] + d * M[2, 1], c * M[1, 2] + d * M[2, 2])
-        q00, q01, q11 = m0[0] * a + m0[2] * b, m0[1] * c + m0[2] * d, m1[1] * c + m1[2] * d
+        a, b, c, d, xc, x_clamped, yc, y_clamped, m0, m1, q00, q01, q11 = _iso_terms(x, y, z, M, cam)
         s2 = s[i] * s[i]
         sxx, sxy, syy = s2 * q00 + cam[8], s2 * q01, s2 * q11 + cam[8]
         det = sxx * syy - sxy * sxy
@@ -343,7 +348,7 @@ def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_depth, g_p
         gu, gv = g_mean2d[i, 0], g_mean2d[i, 1]
         iz = 1.0 / z
         g_xc, g_yc = -g_b * fx * iz * iz, -g_d * fy * iz * iz
-        gz = g_depth[i] - (g_a + gu * x) * fx * iz * iz - (g_c + gv * y) * fy * iz * iz
+        gz = -(g_a + gu * x) * fx * iz * iz - (g_c + gv * y) * fy * iz * iz
         gz += 2.0 * (g_b * fx * xc + g_d * fy * yc) * iz * iz * iz
         gx, gy = gu * fx * iz, gv * fy * iz
         if x_clamped:
@@ -357,20 +362,20 @@ def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_depth, g_p
         g_p[i, 0], g_p[i, 1], g_p[i, 2] = gx, gy, gz
 
 
-def project_isotropic(p_C: np.ndarray, s: np.ndarray, M: np.ndarray, cam: np.ndarray, eps2d: float):
+def project_isotropic(p_C: np.ndarray, s: np.ndarray, M: np.ndarray, cam: np.ndarray):
     """(mean2d [n, 2], cov2d [n, 3], conic [n, 3]) of isotropic splats at camera-frame points
     p_C [n, 3] metres (in front of the near plane) with std s [n] metres; M [3, 3] = R_CW R_CWᵀ;
     cam [9] = (fx, fy, cx, cy, the four view-clamp limits, eps2d)."""
     n = p_C.shape[0]
     mean2d, cov2d, conic = (np.empty((n, k), p_C.dtype) for k in (2, 3, 3))
-    _project_iso_kernel(p_C, s, M, cam, float(eps2d), mean2d, cov2d, conic)
+    _project_iso_kernel(p_C, s, M, cam, mean2d, cov2d, conic)
     return mean2d, cov2d, conic
 
 
-def project_isotropic_backward(p_C, s, M, cam, g_mean2d, g_conic, g_depth):
+def project_isotropic_backward(p_C, s, M, cam, g_mean2d, g_conic):
     """(∂L/∂p_C [n, 3], ∂L/∂s [n]) of `project_isotropic` from the gradients of its mean2d
-    [n, 2], conic [n, 3] and of the depth z [n]."""
+    [n, 2] and conic [n, 3]."""
     g_p, g_s = np.empty_like(p_C), np.empty_like(s)
     _project_iso_backward_kernel(p_C, s, M, cam, np.ascontiguousarray(g_mean2d),
-                                 np.ascontiguousarray(g_conic), np.ascontiguousarray(g_depth), g_p, g_s)
+                                 np.ascontiguousarray(g_conic), g_p, g_s)
     return g_p, g_s

@@ -100,7 +100,7 @@ class _ProjectIsotropic(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, p_C, s, M, cam):
-        out = composite_cpu.project_isotropic(p_C.detach().numpy(), s.detach().numpy(), M, cam, cam[8])
+        out = composite_cpu.project_isotropic(p_C.detach().numpy(), s.detach().numpy(), M, cam)
         ctx.save_for_backward(p_C, s)
         ctx.M, ctx.cam = M, cam
         mean2d, cov2d, conic = (torch.from_numpy(a) for a in out)
@@ -111,10 +111,8 @@ class _ProjectIsotropic(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_mean2d, g_cov2d, g_conic):
         p_C, s = ctx.saved_tensors
-        zero = torch.zeros(p_C.shape[0], dtype=p_C.dtype)
         g_p, g_s = composite_cpu.project_isotropic_backward(
-            p_C.detach().numpy(), s.detach().numpy(), ctx.M, ctx.cam, g_mean2d.numpy(), g_conic.numpy(),
-            zero.numpy())
+            p_C.detach().numpy(), s.detach().numpy(), ctx.M, ctx.cam, g_mean2d.numpy(), g_conic.numpy())
         return torch.from_numpy(g_p), torch.from_numpy(g_s), None, None
 
 
