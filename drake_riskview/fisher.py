@@ -9,7 +9,7 @@ How: a pixel depends on splat i only through its one (pixel, splat) pair, so the
 of pixel p w.r.t. splat i is the gradient w.r.t. that pair's copy of the splat's projected
 features q = (mean2d, conic, opacity, colour, depth). Colour and opacity are features
 themselves; for means and log-scales the pair gradient is chained through the per-splat
-projection Jacobian ∂q_i/∂θ_i (6 cheap backward passes through the projection), then squared
+projection Jacobian ∂q_i/∂θ_i (one batched backward pass through the projection), then squared
 and summed per splat. On the CPU without a graph this runs as one compiled pass over the pairs
 (`composite_cpu.fisher_pairs`); with ``create_graph`` (∂Fisher/∂X_WC) it runs in torch ops: the
 renderer's `PairCapture` hook gives each pair its own feature copy and one backward pass per

@@ -126,7 +126,7 @@ class ViewObjective:
         form: EigForm = EigForm.SPLIT,
         depth_weight: float = 1.0,  # weight of the depth channel in the Fisher, as in the prior
         yaw_gradient: YawGradient = YawGradient.AUTOGRAD,
-        gradient_step: float = 1e-3,  # radians, h of the central difference
+        gradient_step: float = NbvConfig.gradient_step,  # radians, h of the central difference
     ):
         n = len(gmap)
         self.gmap, self.camera, self.X_BC = gmap, camera, np.asarray(X_BC, dtype=float)
