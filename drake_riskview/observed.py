@@ -60,16 +60,14 @@ def _walk(o, e, i0, i1, lower, h, buf):
 
 
 @numba.njit(cache=True, nogil=True)
-def _carve_kernel(o, E, is_hit, lower, h, free_count, hit_count):
-    """free_count / hit_count [grid.shape] += the cells rays o → E[r] cross (the end cell is a
-    hit where is_hit[r]); cells outside the grid are skipped."""
-    i0 = np.rint((o - lower) / h).astype(np.int64)
+def _carve_kernel(o, E, i0, I1, is_hit, lower, h, free_count, hit_count):
+    """free_count / hit_count [grid.shape] += the cells rays o → E[r] cross (start cell i0 [3],
+    end cells I1 [R, 3]; the end cell is a hit where is_hit[r]); cells outside the grid are
+    skipped."""
     shape = free_count.shape
-    buf = np.empty((int(np.abs(np.rint((E - lower) / h).astype(np.int64) - i0).sum(axis=1).max()) + 1
-                    if E.shape[0] else 1, 3), np.int64)
+    buf = np.empty((int(np.abs(I1 - i0).sum(axis=1).max()) + 1 if E.shape[0] else 1, 3), np.int64)
     for r in range(E.shape[0]):
-        i1 = np.rint((E[r] - lower) / h).astype(np.int64)
-        m = _walk(o, E[r], i0, i1, lower, h, buf)
+        m = _walk(o, E[r], i0, I1[r], lower, h, buf)
         for k in range(m):
             x, y, z = buf[k, 0], buf[k, 1], buf[k, 2]
             if 0 <= x < shape[0] and 0 <= y < shape[1] and 0 <= z < shape[2]:
@@ -80,9 +78,7 @@ def _carve_kernel(o, E, is_hit, lower, h, free_count, hit_count):
 
 
 @numba.njit(cache=True, nogil=True)
-def _traverse_kernel(o, E, lower, h):
-    i0 = np.rint((o - lower) / h).astype(np.int64)
-    I1 = np.rint((E - lower) / h).astype(np.int64)
+def _traverse_kernel(o, E, i0, I1, lower, h):
     total = np.abs(I1 - i0).sum(axis=1) + 1  # an upper bound per ray
     cells = np.empty((int(total.sum()), 3), np.int64)
     ray = np.empty(cells.shape[0], np.int64)
@@ -94,6 +90,15 @@ def _traverse_kernel(o, E, lower, h):
         last[at + m - 1] = True
         at += m
     return ray[:at], cells[:at], last[:at]
+
+
+def _segment_args(grid: GridSpec, p_WO, p_WE) -> tuple:
+    """(o [3], E [R, 3], i0 [3], I1 [R, 3], lower [3], h) for the walk kernels: the segments'
+    start and ends in metres and their vertex indices (`GridSpec.world_to_index`)."""
+    o = np.ascontiguousarray(np.asarray(p_WO, dtype=float).reshape(3))
+    E = np.ascontiguousarray(np.asarray(p_WE, dtype=float).reshape(-1, 3))
+    return (o, E, grid.world_to_index(o), np.ascontiguousarray(grid.world_to_index(E)),
+            np.asarray(grid.lower, float), float(grid.spacing))
 
 
 def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
@@ -108,9 +113,7 @@ def traverse_segments(grid: GridSpec, p_WO: np.ndarray, p_WE: np.ndarray):
       cell: [T, 3] vertex indices (may lie outside the grid);
       last: [T] bool, True for the cell holding each segment's end point.
     """
-    o = np.asarray(p_WO, dtype=float).reshape(3)
-    E = np.ascontiguousarray(np.asarray(p_WE, dtype=float).reshape(-1, 3))
-    return _traverse_kernel(o, E, np.asarray(grid.lower, float), float(grid.spacing))
+    return _traverse_kernel(*_segment_args(grid, p_WO, p_WE))
 
 
 class ObservedSpace:
@@ -166,9 +169,8 @@ class ObservedSpace:
         zz = np.where(beyond, camera.far, z)[use]
         rays_C = camera.pixel_rays().reshape(-1, 3)[use] * zz[:, None]
         p_WE = rays_C @ X_WC[:3, :3].T + X_WC[:3, 3]
-        _carve_kernel(np.ascontiguousarray(X_WC[:3, 3]), np.ascontiguousarray(p_WE), hit[use],
-                      np.asarray(self.grid.lower, float), float(self.grid.spacing),
-                      self.free_count, self.hit_count)
+        o, E, i0, I1, lower, h = _segment_args(self.grid, X_WC[:3, 3], p_WE)
+        _carve_kernel(o, E, i0, I1, hit[use], lower, h, self.free_count, self.hit_count)
         return int(use.sum())
 
     def mark_free_box(self, lower, upper) -> None:

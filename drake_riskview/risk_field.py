@@ -498,9 +498,10 @@ def exact_planning_alpha(points: np.ndarray, splats: SplatSet | None, grid3: Gri
     metres; +inf without splats. For the few readers that need α above the cap."""
     d = 2 if ground else 3
     points = float_array(f"points [M, {d}] metres", points, shape=(None, d))
-    snapped = grid3.index_to_world(np.concatenate(
-        [grid3.world_to_index(np.column_stack([points, np.zeros((len(points), 3 - d))]))[:, :d],
-         np.zeros((len(points), 3 - d), np.int64)], 1))
+    idx = grid3.world_to_index(np.column_stack([points, np.zeros((len(points), 3 - d))]))
+    if ground:
+        idx[:, 2] = 0  # the layers are filled in below
+    snapped = grid3.index_to_world(idx)
     if splats is None or len(points) == 0:
         return np.full(len(points), np.inf)
     if not ground:
