@@ -201,11 +201,7 @@ def _run_in(scenario: Scenario, out: Path, *, meshcat, progress, cores, geometry
     except KeyboardInterrupt as e:
         _set_state(status, RunState.INTERRUPTED, interrupts.describe(e))
     except Exception as e:  # a bad scene, a failing stage or a failed write still leaves a report
-        stop = interrupts.interrupt_in(e)
-        if stop is not None:  # a signal that compiled code handed back wrapped
-            _set_state(status, RunState.INTERRUPTED, interrupts.describe(stop))
-        else:
-            record_failure(status, e, setup=sim is None)
+        record_failure(status, e, setup=sim is None)
     try:
         if sim is not None:  # whatever the simulation got to, also after an interrupt or a failure
             _read_result(result, parts, sim)

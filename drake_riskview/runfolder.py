@@ -24,6 +24,7 @@ import time
 import traceback
 from pathlib import Path
 
+from drake_riskview import interrupts
 from drake_riskview.atomic import json_safe, write_json
 from drake_riskview.errors import OutputWriteError, RiskviewError, RunFolderError
 from drake_riskview.protocol import RunState
@@ -166,9 +167,14 @@ def write_status(out: Path, status: dict) -> None:
 
 
 def record_failure(status: dict, e: Exception, *, setup: bool) -> None:
-    """Put the exception that ended a run into `status`: a drake_riskview error while setting up
+    """Put the exception that ended a run into `status`: a signal that compiled code handed back
+    wrapped (`interrupts.interrupt_in`) is an interrupt; a drake_riskview error while setting up
     (scene, cores) is bad input; a failed write names its file; anything else is a failed stage
     (its traceback goes to status["errors"])."""
+    stop = interrupts.interrupt_in(e)
+    if stop is not None:
+        status["state"], status["reason"] = RunState.INTERRUPTED.value, interrupts.describe(stop)
+        return
     status["state"] = RunState.FAILED.value
     if isinstance(e, OutputWriteError):
         status["reason"] = str(e)
