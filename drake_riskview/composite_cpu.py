@@ -306,6 +306,13 @@ def _iso_terms(x, y, z, M, cam):
     return a, b, c, d, xc, x_clamped, yc, y_clamped, m0, m1, q00, q01, q11
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _cov2d(q00, q01, q11, s2, eps2d):
+    """(Σxx, Σxy, Σyy, det Σ) of Σ = s² (J M Jᵀ) + eps I from q = (J M Jᵀ)_{00, 01, 11}."""
+    sxx, sxy, syy = s2 * q00 + eps2d, s2 * q01, s2 * q11 + eps2d
+    return sxx, sxy, syy, sxx * syy - sxy * sxy
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _project_iso_kernel(p_C, s, M, cam, mean2d, cov2d, conic):
     """Per splat: Σ = s² J M Jᵀ + eps I (`_iso_terms`), its inverse, and the projected mean."""
@@ -313,8 +320,7 @@ def _project_iso_kernel(p_C, s, M, cam, mean2d, cov2d, conic):
         x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
         a, _, c, _, _, _, _, _, _, _, q00, q01, q11 = _iso_terms(x, y, z, M, cam)
         s2 = s[i] * s[i]
-        sxx, sxy, syy = s2 * q00 + cam[8], s2 * q01, s2 * q11 + cam[8]
-        det = sxx * syy - sxy * sxy
+        sxx, sxy, syy, det = _cov2d(q00, q01, q11, s2, cam[8])
         mean2d[i, 0], mean2d[i, 1] = a * x + cam[2], c * y + cam[3]
         cov2d[i, 0], cov2d[i, 1], cov2d[i, 2] = sxx, sxy, syy
         conic[i, 0], conic[i, 1], conic[i, 2] = syy / det, -sxy / det, sxx / det
@@ -330,8 +336,7 @@ def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_p, g_s):
         x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
         a, b, c, d, xc, x_clamped, yc, y_clamped, m0, m1, q00, q01, q11 = _iso_terms(x, y, z, M, cam)
         s2 = s[i] * s[i]
-        sxx, sxy, syy = s2 * q00 + cam[8], s2 * q01, s2 * q11 + cam[8]
-        det = sxx * syy - sxy * sxy
+        sxx, sxy, syy, det = _cov2d(q00, q01, q11, s2, cam[8])
         A, B, C = syy / det, -sxy / det, sxx / det
         gA, gB, gC = g_conic[i, 0], 0.5 * g_conic[i, 1], g_conic[i, 2]
         # ∂L/∂Σ = −Q G Q with Q = Σ⁻¹ and G the conic's gradient as a symmetric matrix.
