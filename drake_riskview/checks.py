@@ -76,6 +76,11 @@ def float_array(name: str, a, *, shape: tuple | None = None, allow_inf: bool = F
     if shape is not None and (arr.ndim != len(shape)
                               or any(s is not None and n != s for n, s in zip(arr.shape, shape))):
         raise InputError(f"{name} must have shape {_shape_text(shape)}, got {list(arr.shape)}")
+    if not (allow_nan or allow_inf):
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = np.sum(arr)
+        if math.isfinite(total):
+            return arr  # one pass: any NaN or inf makes the sum NaN or inf (overflow falls through)
     bad = np.zeros(arr.shape, dtype=bool)
     if not allow_nan:
         bad |= np.isnan(arr)

@@ -304,13 +304,36 @@ def obstacle_mask(means, scales, opacities, cfg: RiskConfig, *, ground: bool) ->
     phantom obstacle into empty floor at body heights. A real obstacle keeps its splats above
     cfg.floor_max_z, and its low splats are small next to their height.
     """
-    keep = opacities >= cfg.min_opacity
-    if ground:
-        z = means[:, 2]
-        reach_down = z - cfg.floor_sigmas * scales.max(axis=1)
-        floor = (z < cfg.ground_ignore_below) | ((z < cfg.floor_max_z) & (reach_down <= 0.0))
-        keep &= ~floor
-    return keep
+    return obstacles(means, scales, opacities, cfg, ground=ground)[0]
+
+
+def obstacles(means, scales, opacities, cfg: RiskConfig, *, ground: bool) -> tuple[np.ndarray, float]:
+    """(`obstacle_mask` [N] bool, the largest σ among the obstacles in metres, 0 when none), in
+    one compiled pass over the map."""
+    keep = np.empty(len(means), dtype=bool)
+    s_max = _obstacle_kernel(keep, means, scales, opacities, float(cfg.min_opacity), bool(ground),
+                             float(cfg.ground_ignore_below), float(cfg.floor_max_z),
+                             float(cfg.floor_sigmas))
+    return keep, float(s_max)
+
+
+@numba.njit(cache=True, nogil=True)
+def _obstacle_kernel(out, means, scales, opacities, min_opacity, ground, ignore_below, floor_max_z,
+                     floor_sigmas):
+    """`obstacle_mask`'s rule per splat into out [N] bool; returns the obstacles' largest σ."""
+    s_max = 0.0
+    for i in range(len(out)):
+        s = scales[i, 0]
+        for j in range(1, scales.shape[1]):
+            s = max(s, scales[i, j])
+        keep = opacities[i] >= min_opacity
+        if keep and ground:
+            z = means[i, 2]
+            keep = not (z < ignore_below or (z < floor_max_z and z - floor_sigmas * s <= 0.0))
+        out[i] = keep
+        if keep and s > s_max:
+            s_max = s
+    return s_max
 
 
 class SplatSet:

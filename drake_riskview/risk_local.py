@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from itertools import product
 
 import numpy as np
+import numba
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -45,7 +46,7 @@ from drake_riskview.risk_field import (
     column_means,
     lift_cap,
     min_avar,
-    obstacle_mask,
+    obstacles,
 )
 
 # Metres: a stored value within this of the bound of a changed splat is redone (covers the
@@ -106,6 +107,39 @@ def _sigma_groups(sigma: np.ndarray) -> list[np.ndarray]:
     b = np.floor(np.log(s / s.min()) / math.log(_SIGMA_GROUP_RATIO)).astype(np.int64)
     b = np.minimum(b, _SIGMA_GROUPS_MAX - 1)
     return [np.nonzero(b == i)[0] for i in np.unique(b)]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _tile_axis(x, lower, spacing, tile, n_tiles):
+    """The tile index along one axis of coordinate x (metres): its nearest vertex's tile, clipped."""
+    t = np.int64(np.floor((x - lower) / spacing + 0.5)) // tile
+    return min(max(t, 0), n_tiles - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _tiles_kernel(out, p_W, lower, spacing, tile, tiles_shape):
+    """`LocalRiskField._tile_of` into out [M, 3]."""
+    for i in range(len(p_W)):
+        for a in range(3):
+            out[i, a] = _tile_axis(p_W[i, a], lower[a], spacing, tile[a], tiles_shape[a])
+
+
+@numba.njit(cache=True, nogil=True)
+def _crop_kernel(out, p_W, keep, crop, lo, hi, lower, spacing, tile):
+    """`LocalRiskField._in_crop`: the kept rows inside the x-y box [lo, hi] whose tile is in
+    crop, written to out; returns their count."""
+    n = 0
+    for i in range(len(p_W)):
+        x, y = p_W[i, 0], p_W[i, 1]
+        if not keep[i] or x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1]:
+            continue
+        t0 = _tile_axis(x, lower[0], spacing, tile[0], crop.shape[0])
+        t1 = _tile_axis(y, lower[1], spacing, tile[1], crop.shape[1])
+        t2 = _tile_axis(p_W[i, 2], lower[2], spacing, tile[2], crop.shape[2])
+        if crop[t0, t1, t2]:
+            out[n] = i
+            n += 1
+    return n
 
 
 @dataclass(frozen=True)
@@ -196,27 +230,28 @@ class LocalRiskField:
 
     def _tile_of(self, p_W: np.ndarray) -> np.ndarray:
         """Tile indices [M, 3] of world points [M, 3] metres (clipped to the lattice's tiles)."""
-        idx = np.floor((p_W - self.grid3.lower) / self.grid3.spacing + 0.5).astype(np.int64) // self._tile
-        return np.clip(idx, 0, np.asarray(self._tiles_shape) - 1)
+        out = np.empty((len(p_W), 3), dtype=np.int64)
+        _tiles_kernel(out, np.asarray(p_W, float), self.grid3.lower, float(self.grid3.spacing),
+                      self._tile, np.asarray(self._tiles_shape, np.int64))
+        return out
 
-    def _in_crop(self, p_W: np.ndarray, crop: np.ndarray) -> np.ndarray:
-        """[M] bool: world points p_W [M, 3] metres in a tile of `crop` [tiles] bool. Points
-        outside the crop's bounding box are rejected first (a few comparisons per point), so the
-        per-point tile lookup is paid near the crop only: the work tracks the crop, not the map."""
-        out = np.zeros(len(p_W), dtype=bool)
+    def _in_crop(self, p_W: np.ndarray, keep: np.ndarray, crop: np.ndarray) -> np.ndarray:
+        """Indices [m] of the rows of p_W [M, 3] metres with `keep` [M] bool set that lie in a tile
+        of `crop` [tiles] bool. Points outside the crop's bounding box are rejected first (a few
+        comparisons per point), so the per-point tile lookup is paid near the crop only."""
         tiles = np.argwhere(crop)
         if len(tiles) == 0:
-            return out
+            return np.zeros(0, dtype=np.int64)
         edge = self._tile * self.grid3.spacing
         t0, t1 = tiles.min(axis=0), tiles.max(axis=0)
         # Points beyond the lattice fall into its edge tiles (`_tile_of` clips): no bound there.
         lo = np.where(t0 > 0, self.grid3.lower + t0 * edge - self.grid3.spacing, -np.inf)
         hi = np.where(t1 < np.asarray(self._tiles_shape) - 1,
                       self.grid3.lower + (t1 + 1) * edge + self.grid3.spacing, np.inf)
-        x, y = p_W[:, 0], p_W[:, 1]
-        near = np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
-        out[near] = crop[tuple(self._tile_of(p_W[near]).T)]
-        return out
+        out = np.empty(len(p_W), dtype=np.int64)
+        n = _crop_kernel(out, p_W, keep, crop, lo[:2].copy(), hi[:2].copy(), self.grid3.lower,
+                         float(self.grid3.spacing), self._tile)
+        return out[:n]
 
     def _box_tiles(self, i0: np.ndarray, i1: np.ndarray):
         """(tile key, tile slice, box slice) for every tile overlapping the vertex box [i0, i1]."""
@@ -268,11 +303,12 @@ class LocalRiskField:
 
     # -- update ------------------------------------------------------------------------------
     def _crop_mask(self, sigma_max: float) -> np.ndarray:
-        """[tiles] bool: the tiles within reach (cap + k·S) of an allocated tile."""
+        """[tiles] bool: the tiles within reach (cap + k·S) of an allocated tile, counted in tiles
+        per axis (a tile's edge differs per axis: ground mode's lattice is one layer thick)."""
         self._reach_S = max(self._reach_S, sigma_max)
-        edge = float(self._tile.min()) * self.grid3.spacing
-        rings = math.ceil((self.cap + self.k * self._reach_S) / edge)
-        return ndimage.maximum_filter(self._allocated, size=2 * rings + 1, mode="constant", cval=False)
+        reach = self.cap + self.k * self._reach_S
+        rings = np.ceil(reach / (self._tile * self.grid3.spacing)).astype(np.int64)
+        return ndimage.maximum_filter(self._allocated, size=tuple(2 * rings + 1), mode="constant", cval=False)
 
     def _invalidate(self, changed: np.ndarray) -> None:
         """Drop the stored values a changed row (diff rows [c, 4 | 10], see `splat_rows`) may
@@ -309,10 +345,10 @@ class LocalRiskField:
         body layers; [3] in aerial mode). Returns the number of vertices evaluated."""
         i0, i1 = self._vertex_box(region_lower, region_upper)
         means, scales, opacities, quats = _check_splats(means, scales, opacities, quats)
-        keep = obstacle_mask(means, scales, opacities, self.cfg, ground=self.ground)
+        keep, sigma_max = obstacles(means, scales, opacities, self.cfg, ground=self.ground)
         self._read(i0, i1, allocate=True)
-        crop = self._crop_mask(float(scales[keep].max()) if keep.any() else 0.0)
-        keep &= self._in_crop(means, crop)
+        crop = self._crop_mask(sigma_max)
+        keep = self._in_crop(means, keep, crop)
         q = quats[keep] if (quats is not None and self.cfg.anisotropic) else None
         if self._layer_z is None:
             new = SplatSet(means[keep], scales[keep], opacities[keep], q, self.cfg, ground=self.ground)

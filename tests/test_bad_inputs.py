@@ -341,3 +341,20 @@ def test_doc_is_in_sync_with_the_table():
 if __name__ == "__main__":
     DOC.write_text(markdown(CASES))
     print(f"wrote {DOC} ({len(CASES)} cases)", file=sys.stderr)
+
+
+def test_finite_check_takes_huge_finite_values_and_catches_every_nan_and_inf():
+    """`checks.float_array` is exact whatever the values' sum: a sum that overflows is not an
+    error, and one NaN, +inf, -inf or an inf pair that cancels to NaN is."""
+    from drake_riskview.checks import float_array
+    huge = np.full((4, 3), 1e308)
+    assert float_array("x", huge) is not None  # the sum overflows to inf; every value is finite
+    for bad in (np.nan, np.inf, -np.inf):
+        a = np.zeros((1000, 3))
+        a[617, 1] = bad
+        with pytest.raises(InputError, match="contains NaN/inf"):
+            float_array("x", a)
+    pair = np.array([np.inf, -np.inf, 1.0])
+    with pytest.raises(InputError, match=r"\(2 of 3 values\)"):
+        float_array("x", pair)
+    assert float_array("x", pair, allow_inf=True) is not None

@@ -8,6 +8,7 @@ import pytest
 from drake_riskview.avar import avar_point_splats
 from drake_riskview.config import RiskConfig
 from drake_riskview.errors import ConfigError, InputError
+from drake_riskview import risk_field
 from drake_riskview.grid import GridSpec
 from drake_riskview.risk_field import (
     RiskField,
@@ -298,3 +299,26 @@ def test_floor_splats_are_not_obstacles_but_a_low_box_is():
     # Without the extent rule the drifted floor splats carve obstacles into the empty floor.
     plain = RiskField(grid, dataclasses.replace(cfg, floor_max_z=0.0), body_z=BODY)
     assert np.all(plain.compute(means, scales, opac) < gamma)
+
+
+@pytest.mark.parametrize("ground", [True, False])
+def test_obstacle_rule_and_its_largest_sigma_match_the_rule_written_out(ground):
+    """The compiled obstacle pass equals the rule stated in `obstacle_mask`'s docstring, on splats
+    at every height near the floor, [N, 1] and [N, 3] scales; s_max is the obstacles' largest σ."""
+    rng = np.random.default_rng(5)
+    cfg = RiskConfig()
+    n = 4000
+    means = np.column_stack([rng.uniform(0, 5, n), rng.uniform(0, 5, n), rng.uniform(-0.05, 0.4, n)])
+    opac = rng.uniform(0, 1, n)
+    for scales in (rng.uniform(0.005, 0.2, (n, 1)), rng.uniform(0.005, 0.2, (n, 3))):
+        sigma = scales.max(axis=1)
+        z = means[:, 2]
+        floor = (z < cfg.ground_ignore_below) | ((z < cfg.floor_max_z) & (z - cfg.floor_sigmas * sigma <= 0))
+        expected = (opac >= cfg.min_opacity) & ~(floor if ground else np.zeros(n, bool))
+        keep, s_max = risk_field.obstacles(means, scales, opac, cfg, ground=ground)
+        assert 0 < expected.sum() < n and (~floor).sum() < n
+        assert np.array_equal(keep, expected)
+        assert np.array_equal(obstacle_mask(means, scales, opac, cfg, ground=ground), expected)
+        assert s_max == sigma[expected].max()
+    none = risk_field.obstacles(means, scales, np.zeros(n), cfg, ground=ground)
+    assert not none[0].any() and none[1] == 0.0

@@ -116,6 +116,25 @@ def test_points_evaluated_are_bounded_by_the_region_not_the_scene():
     assert counts[0] == counts[1] and memory[0] == memory[1]
 
 
+def test_the_search_takes_only_the_splats_within_reach_of_the_region():
+    """The splats searched are those within reach (cap + k·S, counted in tiles per axis) of the
+    allocated tiles, on any lattice: ground mode's single layer has tiles one vertex thick."""
+    cfg = RiskConfig(grid_spacing=0.1, alpha_cap=CAP, tile_cells=16)
+    rng = np.random.default_rng(2)
+    side = 60.0
+    m = wall_map(rng, 40000, side)
+    dut = LocalRiskField(ground_grid([0, 0], [side, side], cfg, BODY), cfg, body_z=BODY)
+    dut.update([28.0, 28.0], [32.0, 31.0], *m[:3], m[3])
+    edge = 16 * cfg.grid_spacing  # a tile's x-y edge, metres
+    reach = CAP + dut.k * 0.12  # the cap plus k times the largest σ
+    allocated = np.argwhere(dut._allocated)[:, :2]
+    lo, hi = allocated.min(axis=0) * edge, (allocated.max(axis=0) + 1) * edge
+    slack = (np.ceil(reach / edge) + 0.5) * edge  # whole rings of tiles, plus rounding to a vertex
+    xy = dut.splats.means[:, :2]
+    assert len(xy) > 0
+    assert np.all((xy >= lo - slack) & (xy <= hi + slack))
+
+
 def test_a_local_edit_redoes_only_its_reach():
     cfg = RiskConfig(grid_spacing=0.1, alpha_cap=CAP)
     rng = np.random.default_rng(1)
