@@ -4,7 +4,9 @@ itself: set-up, ground truth and the report excluded), every risk update's wall 
 max over both runs), per-stage means (mapping and observed space per keyframe, NBV per view,
 risk field, planning), the run's outcome (goal, collisions, path length, AV@R safety, EIG gain)
 and the machine's load average. ``--quick``: the tiny room at test-speed settings instead.
-``--only NAME``: one of the scenarios.
+``--only NAME``: one of the scenarios. `default_160x120` is the default apartment with a 160 × 120
+camera (the shipped scenarios use 128 × 96): its per-stage means are the ones the stage targets
+name; its risk updates are reported in its own entry, not in the two runs' median and max.
 
 The runs' folders (report, figures, map) go to runs/bench_loop/<scenario>/ (git-ignored).
 """
@@ -31,7 +33,10 @@ KEYS = ("status", "reason", "goal_reached", "collisions", "min_clearance_m", "pa
         "shortest_safety_avar_mean_m", "safety_avar_min_m", "eig_gain_pct", "nbv_views",
         "keyframes", "splats", "plans", "proxies", "explorations", "sim_time_s", "wall_time_s",
         "cpu_time_s")
-SCENARIOS = {"default": "default_apartment.yaml", "large": "house_large.yaml"}
+# key: (scenario file, camera (width, height) or None for the file's own)
+SCENARIOS = {"default": ("default_apartment.yaml", None), "large": ("house_large.yaml", None),
+             "default_160x120": ("default_apartment.yaml", (160, 120))}
+SHIPPED = ("default", "large")  # the runs the risk-update median and max are taken over
 
 
 def run_one(scenario, run_dir: Path) -> tuple[dict, list[float]]:
@@ -74,8 +79,13 @@ def scenarios(args):
         s.mapping.iterations_per_keyframe = 4
         s.loop.seed_views = 4
         return {"default": s}
-    names = [args.only] if args.only else list(SCENARIOS)
-    return {k: load_scenario(SCENARIOS_DIR / SCENARIOS[k]) for k in names}
+    out = {}
+    for key in [args.only] if args.only else list(SCENARIOS):
+        path, camera = SCENARIOS[key]
+        out[key] = load_scenario(SCENARIOS_DIR / path)
+        if camera is not None:
+            out[key].camera.width, out[key].camera.height = camera
+    return out
 
 
 def main():
@@ -87,10 +97,11 @@ def main():
     root = Path(__file__).resolve().parent.parent / "runs" / "bench_loop"
     out, risk_all = {"quick": bool(args.quick)}, []
     for key, scenario in scenarios(args).items():
-        res, risk_s = run_one(scenario, root / scenario.name)
+        res, risk_s = run_one(scenario, root / key)
         out[key] = res
         out[f"{key}_real_time_factor"] = res["real_time_factor"]
-        risk_all += risk_s
+        if key in SHIPPED or args.quick:
+            risk_all += risk_s
     if risk_all:
         out["risk_update_s_median"] = float(np.median(risk_all))
         out["risk_update_s_max"] = float(np.max(risk_all))

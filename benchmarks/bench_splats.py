@@ -170,7 +170,9 @@ SECTIONS = [section_render, section_fisher, section_mapping]
 
 def main() -> None:
     args = parse_args(__doc__.splitlines()[0])
-    threads = int(os.environ.get("BENCH_THREADS", "2"))
+    # Torch threads (BENCH_THREADS, default 1 as in the loop, `loop.torch_threads`): the compiled
+    # kernels run on their own threads, which torch's spinning OpenMP threads would slow down.
+    threads = int(os.environ.get("BENCH_THREADS", "1"))
     torch.set_num_threads(threads)
     results: dict = {"torch_threads": threads, "quick": bool(args.quick)}
     t0 = time.perf_counter()

@@ -10,8 +10,8 @@ front to back, w = α T. These kernels compute the same numbers as the torch ops
 - `composite_forward`: Σ w c, Σ w z, Σ w per pixel, reading each pair's splat features through
   its splat row (no per-pair copy);
 - `composite_backward`: the first-order gradient of a loss w.r.t. the splat features, summed
-  over each splat's pairs (the 3DGS backward: ∂L/∂α from the weights after each pair,
-  recovered from the pixel's total).
+  over each splat's pairs, in one pass per pixel (the 3DGS backward: ∂L/∂α from the weights
+  after each pair, recovered from the pixel's total, which the forward's sums give).
 - `fisher_pairs`: the Fisher diagonal's per-pair chain rule (fisher.py), in one pass;
 - `project_isotropic` / `project_isotropic_backward`: `render.project_gaussians`' EWA projection
   of isotropic splats and its first-order backward.
@@ -25,6 +25,8 @@ import math
 
 import numba
 import numpy as np
+
+from drake_riskview.threads import run_threaded
 
 # Feature rows (render.FEAT_*): 0-1 mean2d (u, v) pixels, 2-4 conic (A, B, C), 5 opacity,
 # 6-8 colour, 9 depth metres.
@@ -49,19 +51,35 @@ def _col_bounds(mx, A, B, C, dy, r2, W, slack):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, counts, offsets, sid):
-    """Walk every splat's ellipse rows and columns in splat order. Counting pass (sid empty):
-    counts[pix] += 1. Filling pass: sid[offsets[pix]++] = splat."""
-    fill = sid.shape[0] > 0
+def _ellipse_kernel(mean2d, cov_yy, conic, opac, H, ext2, min_alpha, slack, r2, rows):
+    """Per splat: r2 [n], the squared radius its pairs are enumerated to, and rows [n, 2] its
+    first and last pixel row (last < first when it reaches no pixel)."""
     for s in range(mean2d.shape[0]):
-        o, A, B, C = float(opac[s]), float(conic[s, 0]), float(conic[s, 1]), float(conic[s, 2])
+        o, A, C = float(opac[s]), float(conic[s, 0]), float(conic[s, 2])
         mx, my = float(mean2d[s, 0]), float(mean2d[s, 1])
+        rows[s, 0], rows[s, 1] = 1, 0
         if not (o >= min_alpha and math.isfinite(mx) and math.isfinite(my) and A > 0.0 and C > 0.0):
             continue
-        r2 = min(2.0 * math.log(max(o / min_alpha, 1.0)), ext2) * (1.0 + slack) + slack
-        v0, v1 = _row_bounds(my, float(cov_yy[s]), r2, H)
-        for vi in range(int(v0), int(v1) + 1):
-            u0, u1 = _col_bounds(mx, A, B, C, vi - my, r2, W, slack)
+        r2[s] = min(2.0 * math.log(max(o / min_alpha, 1.0)), ext2) * (1.0 + slack) + slack
+        v0, v1 = _row_bounds(my, float(cov_yy[s]), r2[s], H)
+        rows[s, 0], rows[s, 1] = int(v0), int(v1)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _visit_pairs(mean2d, conic, r2, rows, W, slack, part, counts, offsets, sid):
+    """Walk every splat's ellipse rows (`_ellipse_kernel`; those of the set part = (b, n): the
+    rows ≡ b mod n) and columns in splat order. Counting pass (sid empty): counts[pix] += 1.
+    Filling pass: sid[offsets[pix]++] = splat."""
+    fill = sid.shape[0] > 0
+    b, n = part[0], part[1]
+    for s in range(mean2d.shape[0]):
+        v0, v1 = rows[s, 0], rows[s, 1]
+        if v1 < v0:
+            continue
+        A, B, C = float(conic[s, 0]), float(conic[s, 1]), float(conic[s, 2])
+        mx, my = float(mean2d[s, 0]), float(mean2d[s, 1])
+        for vi in range(v0 + (b - v0) % n, v1 + 1, n):
+            u0, u1 = _col_bounds(mx, A, B, C, vi - my, r2[s], W, slack)
             for ui in range(int(u0), int(u1) + 1):
                 p = vi * W + ui
                 if fill:
@@ -71,18 +89,23 @@ def _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, coun
                     counts[p] += 1
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _enumerate_kernel(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack):
-    P = H * W
-    counts = np.zeros(P, np.int64)
-    _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, counts, counts,
-                 np.zeros(0, np.int64))
-    offsets = np.zeros(P + 1, np.int64)
-    offsets[1:] = np.cumsum(counts)
-    sid = np.empty(offsets[P], np.int64)
-    cursor = offsets[:P].copy()
-    _visit_pairs(mean2d, cov_yy, conic, opac, H, W, ext2, min_alpha, slack, counts, cursor, sid)
-    return offsets, sid
+# Parts each compiled pass is split into, run on threads (threads.py). Fixed, so the results
+# never depend on the machine: the backward passes sum per part, in order.
+PIXEL_BANDS = 4
+
+
+def _row_sets() -> list[np.ndarray]:
+    """(b, PIXEL_BANDS) for each part b of the pair enumeration: the rows ≡ b mod PIXEL_BANDS
+    (interleaved rows: neighbouring rows hold about as many pairs, so the parts balance)."""
+    return [np.array([b, PIXEL_BANDS], np.int64) for b in range(PIXEL_BANDS)]
+
+
+def _pixel_bands(offsets: np.ndarray) -> list[np.ndarray]:
+    """[p0, p1) pixel ranges holding about equal numbers of pairs, one per part (the work of
+    the compositing passes is per pair)."""
+    cuts = np.searchsorted(offsets, np.linspace(0, offsets[-1], PIXEL_BANDS + 1)[1:-1])
+    cuts = np.concatenate([[0], np.minimum(cuts, offsets.shape[0] - 1), [offsets.shape[0] - 1]])
+    return [cuts[b : b + 2].astype(np.int64) for b in range(PIXEL_BANDS)]
 
 
 def enumerate_pairs(
@@ -94,10 +117,23 @@ def enumerate_pairs(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(offsets [H·W + 1], sid [M]) int64: the pairs of pixel p are sid[offsets[p]:offsets[p+1]],
     in splat (= depth) order: a superset of the rule-passing pairs (the exact column interval
-    of each ellipse row, plus `slack`)."""
-    return _enumerate_kernel(np.ascontiguousarray(mean2d), np.ascontiguousarray(cov_yy),
-                             np.ascontiguousarray(conic), np.ascontiguousarray(opac), int(H), int(W),
-                             float(sigma_extent) ** 2, float(min_alpha), float(slack))
+    of each ellipse row, plus `slack`). A counting sort by pixel, each set of rows on a thread."""
+    mean2d, conic = np.ascontiguousarray(mean2d), np.ascontiguousarray(conic)
+    n = mean2d.shape[0]
+    r2, rows = np.zeros(n), np.empty((n, 2), np.int64)
+    _ellipse_kernel(mean2d, np.ascontiguousarray(cov_yy), conic, np.ascontiguousarray(opac), int(H),
+                    float(sigma_extent) ** 2, float(min_alpha), float(slack), r2, rows)
+    args = (mean2d, conic, r2, rows, int(W), float(slack))
+    P = int(H) * int(W)
+    counts, nothing = np.zeros(P, np.int64), np.zeros(0, np.int64)
+    parts = _row_sets()
+    run_threaded(lambda part: _visit_pairs(*args, part, counts, counts, nothing), parts)
+    offsets = np.zeros(P + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    sid = np.empty(offsets[P], np.int64)
+    cursor = offsets[:P].copy()
+    run_threaded(lambda part: _visit_pairs(*args, part, counts, cursor, sid), parts)
+    return offsets, sid
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -114,8 +150,9 @@ def _pair(fs, s, u, v, ext2, min_alpha, max_alpha):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _forward_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, out):
-    for p in range(offsets.shape[0] - 1):
+def _forward_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, pixels, out):
+    """`composite_forward` over the pixels [pixels[0], pixels[1])."""
+    for p in range(pixels[0], pixels[1]):
         u, v = float(p % W), float(p // W)
         T, c0, c1, c2, z, acc = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for i in range(offsets[p], offsets[p + 1]):
@@ -137,10 +174,12 @@ def composite_forward(
     offsets: np.ndarray,  # [P + 1] int64, pixel p's pairs are offsets[p]:offsets[p+1]
     W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
 ) -> np.ndarray:
-    """[5, P] per pixel: Σ w c (3 rows), Σ w z (metres), Σ w; the dtype of feats."""
-    out = np.empty((5, offsets.shape[0] - 1), feats.dtype)
-    _forward_kernel(np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
-                    float(min_alpha), float(max_alpha), out)
+    """[5, P] float64 per pixel: Σ w c (3 rows), Σ w z (metres), Σ w (what `composite_backward`
+    takes as `out`; the caller casts it to its dtype)."""
+    out = np.empty((5, offsets.shape[0] - 1), np.float64)
+    args = (np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
+            float(min_alpha), float(max_alpha))
+    run_threaded(lambda pixels: _forward_kernel(*args, pixels, out), _pixel_bands(offsets))
     return out
 
 
@@ -151,32 +190,26 @@ def _dl_dw(fs, s, G, p):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _backward_kernel(fs, sid, offsets, G, W, ext2, min_alpha, max_alpha, g):
-    """g [n, FEAT_DIM] float64 += ∂L/∂(splat features) over every pair. Per pixel, a first pass
-    keeps each pair's (α, g, dx, dy, T, ∂L/∂w, live) and the total Σ w ∂L/∂w; a second pass applies
-    the chain rule with the sum over the later pairs."""
-    most = int(np.max(np.diff(offsets))) if offsets.shape[0] > 1 else 0
-    keep = np.empty((most, 7))  # α, g, dx, dy, T, ∂L/∂w, live (1.0 or 0.0)
-    for p in range(offsets.shape[0] - 1):
+def _backward_kernel(fs, sid, offsets, G, out, W, ext2, min_alpha, max_alpha, pixels, g):
+    """g [n, FEAT_DIM] float64 += ∂L/∂(splat features) over the pairs of the pixels
+    [pixels[0], pixels[1]), in one front-to-back pass per pixel. ∂L/∂α of a pair needs the sum of
+    w ∂L/∂w over the later pairs: the pixel's total Σ w ∂L/∂w = Σ_c out_c G_c (the forward's
+    sums against the output gradient) minus the running sum over the pairs so far."""
+    for p in range(pixels[0], pixels[1]):
         u, v = float(p % W), float(p // W)
-        T, total, first = 1.0, 0.0, offsets[p]
-        for i in range(first, offsets[p + 1]):
-            alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, ext2, min_alpha, max_alpha)
-            f = _dl_dw(fs, sid[i], G, p)
-            k = keep[i - first]
-            k[0], k[1], k[2], k[3], k[4], k[5], k[6] = alpha, gauss, dx, dy, T, f, 1.0 if live else 0.0
-            total += alpha * T * f
-            T *= 1.0 - alpha
-        done = 0.0
-        for i in range(first, offsets[p + 1]):
-            s, k = sid[i], keep[i - first]
-            alpha, T, f = k[0], k[4], k[5]
+        total = out[4, p] * G[4, p]
+        for c in range(4):
+            total += out[c, p] * G[c, p]
+        T, done = 1.0, 0.0
+        for i in range(offsets[p], offsets[p + 1]):
+            s = sid[i]
+            alpha, gauss, dx, dy, live = _pair(fs, s, u, v, ext2, min_alpha, max_alpha)
+            f = _dl_dw(fs, s, G, p)
             w = alpha * T
             done += w * f
             for c in range(4):
                 g[s, 6 + c] += w * G[c, p]
-            if k[6] > 0.0:
-                dx, dy = k[2], k[3]
+            if live:
                 g_alpha = T * f - (total - done) / (1.0 - alpha)
                 g_maha = -0.5 * g_alpha * alpha
                 g[s, 0] -= 2.0 * g_maha * (fs[s, 2] * dx + fs[s, 3] * dy)
@@ -184,7 +217,8 @@ def _backward_kernel(fs, sid, offsets, G, W, ext2, min_alpha, max_alpha, g):
                 g[s, 2] += g_maha * dx * dx
                 g[s, 3] += 2.0 * g_maha * dx * dy
                 g[s, 4] += g_maha * dy * dy
-                g[s, 5] += g_alpha * k[1]
+                g[s, 5] += g_alpha * gauss
+            T *= 1.0 - alpha
 
 
 def composite_backward(
@@ -192,14 +226,19 @@ def composite_backward(
     sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
     offsets: np.ndarray,  # [P + 1] int64
     g_out: np.ndarray,  # [5, P] ∂L/∂(the outputs of composite_forward)
+    out: np.ndarray,  # [5, P] float64, composite_forward's result for these feats and pairs
     W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
 ) -> np.ndarray:
-    """[FEAT_DIM, n] ∂L/∂feats summed over each splat row's pairs (float64 sums), the dtype of
-    feats. With sid = arange(M) and per-pair feats, the gradient of every pair."""
-    g = np.zeros((feats.shape[1], feats.shape[0]), np.float64)
-    _backward_kernel(np.ascontiguousarray(feats.T), sid, offsets, np.ascontiguousarray(g_out), int(W),
-                     float(sigma_extent) ** 2, float(min_alpha), float(max_alpha), g)
-    return np.ascontiguousarray(g.T.astype(feats.dtype))
+    """[FEAT_DIM, n] ∂L/∂feats summed over each splat row's pairs (float64 sums per pixel band,
+    added in band order), the dtype of feats. With sid = arange(M) and per-pair feats, the
+    gradient of every pair."""
+    bands = _pixel_bands(offsets)
+    g = np.zeros((len(bands), feats.shape[1], feats.shape[0]), np.float64)
+    args = (np.ascontiguousarray(feats.T), sid, offsets, np.ascontiguousarray(g_out),
+            np.ascontiguousarray(out, dtype=np.float64), int(W), float(sigma_extent) ** 2,
+            float(min_alpha), float(max_alpha))
+    run_threaded(lambda b: _backward_kernel(*args, bands[b], g[b]), list(range(len(bands))))
+    return np.ascontiguousarray(g.sum(axis=0).T.astype(feats.dtype))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -209,30 +248,32 @@ def _channel_dl_dw(fs, s, c, bg):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _fisher_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, bg, cw, jac, Hd):
-    """Hd [n, nθ + 4] float64 += Σ_pixels Σ_c cw[c] (∂out_c/∂θ)² per splat row, θ = the columns
-    of jac [n, 6, nθ] (∂(u, v, A, B, C, z)/∂θ), then opacity and the 3 colours. A pair's
-    gradient in channel c is ∂α-term g_maha_c · E + (depth channel) w · ∂z/∂θ, where
-    E = Σ_a ∂maha/∂q_a · ∂q_a/∂θ is the same for every channel."""
+def _fisher_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, bg, cw, jac, pixels, Hd):
+    """Hd [n, nθ + 4] float64 += Σ_pixels Σ_c cw[c] (∂out_c/∂θ)² per splat row over the pixels
+    [pixels[0], pixels[1]), θ = the columns of jac [n, 6, nθ] (∂(u, v, A, B, C, z)/∂θ), then
+    opacity and the 3 colours. A pair's gradient in channel c is ∂α-term g_maha_c · E + (depth
+    channel) w · ∂z/∂θ, where E = Σ_a ∂maha/∂q_a · ∂q_a/∂θ is the same for every channel."""
     n_theta = jac.shape[2]
-    most = int(np.max(np.diff(offsets))) if offsets.shape[0] > 1 else 0
+    p0, p1 = pixels[0], pixels[1]
+    most = int(np.max(offsets[p0 + 1 : p1 + 1] - offsets[p0:p1])) if p1 > p0 else 0
     keep = np.empty((most, 6))  # α, g, dx, dy, T, live
     total, done, E, row = np.empty(4), np.empty(4), np.empty(n_theta), np.empty(n_theta + 4)
-    for p in range(offsets.shape[0] - 1):
+    for p in range(p0, p1):
         u, v = float(p % W), float(p // W)
         T, first, last = 1.0, offsets[p], offsets[p + 1]
         total[:] = 0.0
         for i in range(first, last):
             alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, ext2, min_alpha, max_alpha)
-            k = keep[i - first]
-            k[0], k[1], k[2], k[3], k[4], k[5] = alpha, gauss, dx, dy, T, 1.0 if live else 0.0
+            j = i - first
+            keep[j, 0], keep[j, 1], keep[j, 2] = alpha, gauss, dx
+            keep[j, 3], keep[j, 4], keep[j, 5] = dy, T, 1.0 if live else 0.0
             for c in range(4):
                 total[c] += alpha * T * _channel_dl_dw(fs, sid[i], c, bg)
             T *= 1.0 - alpha
         done[:] = 0.0
         for i in range(first, last):
-            s, k = sid[i], keep[i - first]
-            alpha, gauss, dx, dy, T = k[0], k[1], k[2], k[3], k[4]
+            s, j = sid[i], i - first
+            alpha, gauss, dx, dy, T = keep[j, 0], keep[j, 1], keep[j, 2], keep[j, 3], keep[j, 4]
             w = alpha * T
             # ∂maha/∂(u, v, A, B, C) chained to θ (g_maha multiplies it per channel).
             e0 = -2.0 * (fs[s, 2] * dx + fs[s, 3] * dy)
@@ -246,7 +287,7 @@ def _fisher_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, bg, cw, jac,
                 done[c] += w * f
                 if cw[c] == 0.0:
                     continue
-                g_alpha = T * f - (total[c] - done[c]) / (1.0 - alpha) if k[5] > 0.0 else 0.0
+                g_alpha = T * f - (total[c] - done[c]) / (1.0 - alpha) if keep[j, 5] > 0.0 else 0.0
                 g_maha = -0.5 * g_alpha * alpha
                 for t in range(n_theta):
                     d = g_maha * E[t] + (w * jac[s, 5, t] if c == 3 else 0.0)
@@ -268,12 +309,15 @@ def fisher_pairs(
     W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
 ) -> np.ndarray:
     """[n, nθ + 4] float64 Fisher diagonal Σ_pixels Σ_c w_c (∂out_pc/∂q)² per splat: for the nθ
-    parameters of jac (chained through the projection), the opacity and the 3 colours."""
-    Hd = np.zeros((feats.shape[1], jac.shape[2] + 4), np.float64)
-    _fisher_kernel(np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
-                   float(min_alpha), float(max_alpha), np.asarray(background, np.float64),
-                   np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac), Hd)
-    return Hd
+    parameters of jac (chained through the projection), the opacity and the 3 colours (summed
+    per pixel band, added in band order)."""
+    bands = _pixel_bands(offsets)
+    Hd = np.zeros((len(bands), feats.shape[1], jac.shape[2] + 4), np.float64)
+    args = (np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
+            float(min_alpha), float(max_alpha), np.asarray(background, np.float64),
+            np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac))
+    run_threaded(lambda b: _fisher_kernel(*args, bands[b], Hd[b]), list(range(len(bands))))
+    return Hd.sum(axis=0)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -684,11 +684,12 @@ def _ray_init(ray, address: str, workers: int) -> None:
 
 
 def run_jobs_ray(jobs: list[Job], address: str, *, workers: int = 2, job_fn=run_job,
-                 progress: bool = True) -> list[dict]:
+                 progress: bool = True, on_result=None) -> list[dict]:
     """Run each job as a Ray task (1 CPU each, `run_job_on_worker`). ``address`` "local" starts
     a local cluster with `workers` CPUs (shut down afterwards); anything else is passed to
     ``ray.init(address=...)``. Records come back in job order; run folders are written under
-    each job's (driver-side) out_dir as results arrive."""
+    each job's (driver-side) out_dir as results arrive, and on_result(job, record) is called
+    then (the benchmark's cache: an interrupted sweep keeps every finished run)."""
     try:
         import ray
     except ImportError:
@@ -706,7 +707,10 @@ def run_jobs_ray(jobs: list[Job], address: str, *, workers: int = 2, job_fn=run_
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
-                out[index[ref]] = _ray_result(ray, ref, jobs[index[ref]])
+                i = index[ref]
+                out[i] = _ray_result(ray, ref, jobs[i])
+                if on_result is not None:
+                    on_result(jobs[i], out[i])
             bar.advance_to(sum(r is not None for r in out))
         bar.close()
         return out
@@ -764,11 +768,8 @@ def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, qui
         records = [cache.get(j) for j in jobs]
         todo = [j for j, r in zip(jobs, records) if r is None]
         done = iter(run_jobs_ray(todo, ray_address, workers=ray_workers, job_fn=job_fn,
-                                 progress=progress) if todo else [])
-        for i, job in enumerate(jobs):
-            if records[i] is None:
-                records[i] = next(done)
-                cache.put(job, records[i])
+                                 progress=progress, on_result=cache.put) if todo else [])
+        records = [r if r is not None else next(done) for r in records]
     else:
         records = run_jobs_serial(jobs, job_fn=cache, progress=progress)
     main = [r for r in records if r.get("variant", Variant.OURS.value) == Variant.OURS.value

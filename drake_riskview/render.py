@@ -363,14 +363,13 @@ class _RasterizePairs(torch.autograd.Function):
     @staticmethod
     def forward(ctx, feats, pairs: _Pairs, sigma_extent, min_alpha, max_alpha):
         rules = (sigma_extent, min_alpha, max_alpha)
-        if feats.device.type == "cpu":
-            out = torch.from_numpy(composite_cpu.composite_forward(
-                feats.detach().numpy(), pairs.sid.numpy(), pairs.offsets.numpy(), pairs.W, *rules))
-        else:
-            out = _composite_torch(feats, pairs, rules)
+        ctx.pairs, ctx.rules, ctx.sums = pairs, rules, None
         ctx.save_for_backward(feats)
-        ctx.pairs, ctx.rules = pairs, rules
-        return out
+        if feats.device.type != "cpu":
+            return _composite_torch(feats, pairs, rules)
+        ctx.sums = composite_cpu.composite_forward(  # float64, what the compiled backward reads
+            feats.detach().numpy(), pairs.sid.numpy(), pairs.offsets.numpy(), pairs.W, *rules)
+        return torch.from_numpy(ctx.sums).to(feats.dtype)
 
     @staticmethod
     def backward(ctx, g_out):  # g_out [5, P]
@@ -380,7 +379,7 @@ class _RasterizePairs(torch.autograd.Function):
         else:
             g_feats = torch.from_numpy(composite_cpu.composite_backward(
                 feats.detach().numpy(), ctx.pairs.sid.numpy(), ctx.pairs.offsets.numpy(),
-                g_out.detach().numpy(), ctx.pairs.W, *ctx.rules))
+                g_out.detach().numpy(), ctx.sums, ctx.pairs.W, *ctx.rules))
         return g_feats, None, None, None, None
 
 

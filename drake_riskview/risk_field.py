@@ -23,8 +23,6 @@ Aerial mode keeps the full 3-D grid.
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -35,6 +33,7 @@ from drake_riskview.checks import float_array, nonnegative_array, positive, uppe
 from drake_riskview.config import RISK_MODES, RiskConfig
 from drake_riskview.errors import ConfigError, InputError
 from drake_riskview.grid import GridSpec
+from drake_riskview.threads import run_threaded, thread_count
 
 
 def _check_splats(means, scales, opacities, quats):
@@ -245,22 +244,6 @@ def _dominated_kernel(out, i0, i1, mu, slo, shi, ids, bid, s_start, dims, size, 
         out[i] = hit
 
 
-def _run_threaded(fn, items: list) -> None:
-    """fn(item) for every item, one thread each (the compiled kernels release the GIL; numba's
-    own parallel layers are avoided because their OpenMP threads slow torch down afterwards)."""
-    if len(items) == 1:
-        fn(items[0])
-        return
-    with ThreadPoolExecutor(max_workers=len(items)) as pool:
-        list(pool.map(fn, items))
-
-
-def _thread_count(workers: int, n: int) -> int:
-    """Threads for n work items: `workers`, or one per CPU when <= 0; at least 1, at most n."""
-    t = int(workers) if workers > 0 else (os.cpu_count() or 1)
-    return max(1, min(t, n))
-
-
 def dominated(means: np.ndarray, sigma_lo: np.ndarray, sigma_hi: np.ndarray, k: float,
               bucket_size: float, *, workers: int = 0) -> np.ndarray:
     """Splats that can never be the minimiser anywhere, [N] bool (exact, never a false positive).
@@ -285,9 +268,9 @@ def dominated(means: np.ndarray, sigma_lo: np.ndarray, sigma_hi: np.ndarray, k: 
     hit = np.zeros(n, dtype=bool)
     mu = np.ascontiguousarray(means[o])
     lo_o, hi_o, slo_max = sigma_lo[o], sigma_hi[o], float(sigma_lo.max())
-    cuts = np.linspace(0, n, _thread_count(workers, n) + 1).astype(np.int64)
-    _run_threaded(lambda c: _dominated_kernel(hit, cuts[c], cuts[c + 1], mu, lo_o, hi_o, o, bid, bk.start,
-                                              dims, size, float(k), slo_max), list(range(len(cuts) - 1)))
+    cuts = np.linspace(0, n, thread_count(workers, n) + 1).astype(np.int64)
+    run_threaded(lambda c: _dominated_kernel(hit, cuts[c], cuts[c + 1], mu, lo_o, hi_o, o, bid, bk.start,
+                                             dims, size, float(k), slo_max), list(range(len(cuts) - 1)), workers)
     out = np.zeros(n, dtype=bool)
     out[o] = hit
     return out
@@ -408,12 +391,12 @@ def min_avar(p_WQ: np.ndarray, splats: SplatSet, *, cap: float = np.inf, workers
     pts = np.ascontiguousarray(p_WQ[pb.order])
     mu, cov6 = np.ascontiguousarray(splats.means[o]), np.ascontiguousarray(splats.cov6()[o])
     kS = float(splats.k * splats.S)
-    t = _thread_count(workers, len(blocks))
+    t = thread_count(workers, len(blocks))
     # Interleaved block sets: neighbouring blocks cost about the same, so the threads balance.
-    _run_threaded(lambda part: _min_avar_kernel(vals, pts, pb.start, part, mu, ksig, cov6, float(splats.k),
-                                                splats.anisotropic, sb.start, bucket_ks, lower, size, dims,
-                                                kS, float(cap)),
-                  [np.ascontiguousarray(blocks[i::t]) for i in range(t)])
+    run_threaded(lambda part: _min_avar_kernel(vals, pts, pb.start, part, mu, ksig, cov6, float(splats.k),
+                                               splats.anisotropic, sb.start, bucket_ks, lower, size, dims,
+                                               kS, float(cap)),
+                 [np.ascontiguousarray(blocks[i::t]) for i in range(t)], workers)
     out = np.empty(M)
     out[pb.order] = vals
     return out

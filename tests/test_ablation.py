@@ -200,3 +200,27 @@ def test_true_corridor_views_lie_near_the_path_and_look_at_surfaces_near_it():
         assert (point_polyline_distance(hits, path) <= R + 1e-6).all()
     assert len(sample_true_corridor_poses(path, 0.5, 5, np.random.default_rng(0), hit_fn=hit_fn,
                                           free_fn=free)) == 0  # no surface within 0.5 m of the path
+
+
+def test_a_ray_sweep_caches_each_run_as_it_arrives(tmp_path, monkeypatch):
+    """A Ray sweep interrupted after its first result keeps that run in the cache (the driver
+    writes each record as it comes back, not once the sweep ends); the rerun takes it from there."""
+    spec = _spec(seeds=[0, 1], presets=["default"], variants=["ours", "nominal"])
+
+    def first_then_interrupt(jobs, address, *, on_result=None, **kwargs):
+        on_result(jobs[0], _fake_run(jobs[0]))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(X, "run_jobs_ray", first_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        X.run_benchmark(spec, tmp_path / "out", progress=False, ray_address="local", job_fn=_fake_run)
+    assert len(list((tmp_path / "out" / "cache").glob("*.json"))) == 1
+    rerun = []
+
+    def serial_rest(jobs, address, *, on_result=None, **kwargs):
+        rerun.extend(jobs)
+        return [_fake_run(j) for j in jobs]
+
+    monkeypatch.setattr(X, "run_jobs_ray", serial_rest)
+    X.run_benchmark(spec, tmp_path / "out", progress=False, ray_address="local", job_fn=_fake_run)
+    assert len(rerun) == 3

@@ -229,15 +229,44 @@ def test_compiled_compositing_equals_the_torch_ops(dtype):
     # Splat features read through sid, and the same features gathered per pair (fisher.py's case).
     for f, prs in ((feats, pairs), (feats[:, sid].contiguous(), pairs.per_pair())):
         args = (f.numpy(), prs.sid.numpy(), prs.offsets.numpy())
-        got = composite_cpu.composite_forward(*args, CAM.width, *rules)
+        sums = composite_cpu.composite_forward(*args, CAM.width, *rules)
         want = _composite_torch(f, prs, rules)
-        assert (torch.from_numpy(got) - want).abs().max() <= tol * want.abs().max()
-        got = composite_cpu.composite_backward(*args, g_out.numpy(), CAM.width, *rules)
+        assert (torch.from_numpy(sums).to(dtype) - want).abs().max() <= tol * want.abs().max()
+        got = composite_cpu.composite_backward(*args, g_out.numpy(), sums, CAM.width, *rules)
         want = _composite_backward_torch(f, prs, rules, g_out)
         assert tuple(got.shape) == tuple(f.shape) and want.abs().max() > 0
         for k in range(want.shape[0]):  # each feature row against its own scale
             err = (torch.from_numpy(got[k]) - want[k]).abs().max()
             assert err <= tol * max(want[k].abs().max(), 1e-12), (k, err)
+
+
+def test_compiled_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch):
+    """The kernels' parts are fixed (composite_cpu.PIXEL_BANDS), so one thread and four give
+    the same pairs, images and gradients, bit for bit."""
+    import os
+
+    from drake_riskview import composite_cpu
+    from drake_riskview.render import _enumerate_pairs, splat_features
+
+    means, scales, _, opac, colors = scene(n=80, seed=5)
+    proj = project_gaussians(means, scales, None, CAM, X0, 0.3)
+    rules = (3.0, 1.0 / 255.0, 0.99)
+    feats = splat_features(proj, opac[proj.index], colors[proj.index]).numpy()
+    g_out = torch.randn(5, CAM.height * CAM.width, generator=torch.Generator().manual_seed(1)).numpy()
+
+    def everything():
+        sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
+                                        CAM.height, CAM.width, *rules)
+        sums = composite_cpu.composite_forward(feats, sid.numpy(), offsets.numpy(), CAM.width, *rules)
+        g = composite_cpu.composite_backward(feats, sid.numpy(), offsets.numpy(), g_out, sums, CAM.width, *rules)
+        return sid.numpy(), sums, g
+
+    runs = []
+    for cores in (1, 4):
+        monkeypatch.setattr(os, "cpu_count", lambda c=cores: c)
+        runs.append(everything())
+    for a, b in zip(*runs):
+        assert a.shape == b.shape and (a == b).all()
 
 
 def test_pairs_are_grouped_by_pixel_in_depth_order_and_hold_every_rule_passing_pair():
