@@ -15,9 +15,10 @@ and with the finite cap c (`risk_field.alpha_cap`) that is within c + kσ of the
 Stored values that fail this test are kept; those that pass are dropped, and recomputed when a
 box asks for them (now, if they lie in the requested box).
 
-Only splats within reach of an allocated tile (Chebyshev tile rings covering c + k·S, S the
-largest σ seen) enter the search, so the work per update is bounded by the box and the splats
-near it; one O(N) pass over the raw means selects them. Below the cap α is exact: every value is
+Only splats within reach of an allocated tile (Chebyshev tile rings covering c + k·S per axis,
+S the largest σ seen) enter the search, so the work per update is bounded by the box and the
+splats near it; two compiled passes over the raw map (the obstacle rule, then the crop's
+bounding box and tiles) select them, a few nanoseconds per splat. Below the cap α is exact: every value is
 computed by `risk_field.min_avar` from the minimiser's row, so it equals a full recomputation bit
 for bit (`risk_field.RiskField`, the whole-scene field, computed only on demand).
 """
