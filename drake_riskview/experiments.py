@@ -748,6 +748,40 @@ def _ray_result(ray, ref, job: Job) -> dict:
     return rec
 
 
+def _run_cached_ray(jobs: list[Job], cache, address: str, workers: int, job_fn, progress: bool) -> list[dict]:
+    """The records of `jobs`: cached ones from `cache`, the others as Ray tasks, each cached as
+    it arrives. An interrupt (SIGINT, SIGTERM) ends the sweep like a serial one: the records so
+    far (in job order), then one interrupted record for the first job not run."""
+    from drake_riskview.interrupts import describe, interrupt_in
+
+    records = {i: r for i, j in enumerate(jobs) if (r := cache.get(j)) is not None}
+    todo = [i for i in range(len(jobs)) if i not in records]
+
+    index_of = {id(jobs[i]): i for i in todo}
+
+    def arrived(job, rec):
+        cache.put(job, rec)
+        records[index_of[id(job)]] = rec
+
+    try:
+        if todo:
+            got = run_jobs_ray([jobs[i] for i in todo], address, workers=workers, job_fn=job_fn,
+                               progress=progress, on_result=arrived)
+            records.update(zip(todo, got))
+    except BaseException as e:
+        stop = interrupt_in(e)
+        if stop is None:
+            raise
+        done = [records[i] for i in sorted(records)]
+        missing = [i for i in range(len(jobs)) if i not in records]
+        if not missing:
+            return done
+        rec = {**_failed_record(jobs[missing[0]], describe(stop), e), "status": RunState.INTERRUPTED.value,
+               "error": None}
+        return done + [rec]
+    return [records[i] for i in range(len(jobs))]
+
+
 def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, quick: bool = False,
                   ray_address: str | None = None, ray_workers: int = 2, progress: bool = True,
                   job_fn=run_job) -> dict:
@@ -765,11 +799,7 @@ def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, qui
     write_json(out / "status.json", {"state": "running", "jobs": len(jobs), "spec": spec.name})
     cache = CachedJob(job_fn, out / "cache")
     if ray_address:
-        records = [cache.get(j) for j in jobs]
-        todo = [j for j, r in zip(jobs, records) if r is None]
-        done = iter(run_jobs_ray(todo, ray_address, workers=ray_workers, job_fn=job_fn,
-                                 progress=progress, on_result=cache.put) if todo else [])
-        records = [r if r is not None else next(done) for r in records]
+        records = _run_cached_ray(jobs, cache, ray_address, ray_workers, job_fn, progress)
     else:
         records = run_jobs_serial(jobs, job_fn=cache, progress=progress)
     main = [r for r in records if r.get("variant", Variant.OURS.value) == Variant.OURS.value

@@ -204,17 +204,22 @@ def test_true_corridor_views_lie_near_the_path_and_look_at_surfaces_near_it():
 
 def test_a_ray_sweep_caches_each_run_as_it_arrives(tmp_path, monkeypatch):
     """A Ray sweep interrupted after its first result keeps that run in the cache (the driver
-    writes each record as it comes back, not once the sweep ends); the rerun takes it from there."""
+    writes each record as it comes back, not once the sweep ends) and, like a serial sweep,
+    writes the tables of the runs so far and exits 130; the rerun takes it from there."""
+    from drake_riskview.interrupts import Interrupted
+
     spec = _spec(seeds=[0, 1], presets=["default"], variants=["ours", "nominal"])
 
     def first_then_interrupt(jobs, address, *, on_result=None, **kwargs):
-        on_result(jobs[0], _fake_run(jobs[0]))
-        raise KeyboardInterrupt
+        on_result(jobs[1], _fake_run(jobs[1]))
+        raise SystemError("a result with an exception set") from Interrupted("SIGTERM")
 
     monkeypatch.setattr(X, "run_jobs_ray", first_then_interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        X.run_benchmark(spec, tmp_path / "out", progress=False, ray_address="local", job_fn=_fake_run)
+    first = X.run_benchmark(spec, tmp_path / "out", progress=False, ray_address="local", job_fn=_fake_run)
     assert len(list((tmp_path / "out" / "cache").glob("*.json"))) == 1
+    assert [r["status"] for r in first["records"]][-1] == RunState.INTERRUPTED.value
+    assert len(first["records"]) == 2 and X.benchmark_exit_code(first["records"]) == 130
+    assert (tmp_path / "out" / "ablation.json").is_file()
     rerun = []
 
     def serial_rest(jobs, address, *, on_result=None, **kwargs):
