@@ -108,6 +108,15 @@ def _pixel_bands(offsets: np.ndarray) -> list[np.ndarray]:
     return [cuts[b : b + 2].astype(np.int64) for b in range(PIXEL_BANDS)]
 
 
+def _band_sums(kernel, args: tuple, offsets: np.ndarray, shape: tuple) -> np.ndarray:
+    """Σ over the pixel bands of kernel(*args, band, acc): each band accumulates into its own
+    float64 array of `shape` (no two threads write one), added in band order."""
+    bands = _pixel_bands(offsets)
+    acc = np.zeros((len(bands),) + tuple(shape), np.float64)
+    run_threaded(lambda b: kernel(*args, bands[b], acc[b]), list(range(len(bands))))
+    return acc.sum(axis=0)
+
+
 def enumerate_pairs(
     mean2d: np.ndarray,  # [n, 2] pixels (u, v), in depth order
     cov_yy: np.ndarray,  # [n] pixels², Σ2D's yy entry
@@ -232,13 +241,11 @@ def composite_backward(
     """[FEAT_DIM, n] ∂L/∂feats summed over each splat row's pairs (float64 sums per pixel band,
     added in band order), the dtype of feats. With sid = arange(M) and per-pair feats, the
     gradient of every pair."""
-    bands = _pixel_bands(offsets)
-    g = np.zeros((len(bands), feats.shape[1], feats.shape[0]), np.float64)
     args = (np.ascontiguousarray(feats.T), sid, offsets, np.ascontiguousarray(g_out),
             np.ascontiguousarray(out, dtype=np.float64), int(W), float(sigma_extent) ** 2,
             float(min_alpha), float(max_alpha))
-    run_threaded(lambda b: _backward_kernel(*args, bands[b], g[b]), list(range(len(bands))))
-    return np.ascontiguousarray(g.sum(axis=0).T.astype(feats.dtype))
+    g = _band_sums(_backward_kernel, args, offsets, (feats.shape[1], feats.shape[0]))
+    return np.ascontiguousarray(g.T.astype(feats.dtype))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -311,13 +318,10 @@ def fisher_pairs(
     """[n, nθ + 4] float64 Fisher diagonal Σ_pixels Σ_c w_c (∂out_pc/∂q)² per splat: for the nθ
     parameters of jac (chained through the projection), the opacity and the 3 colours (summed
     per pixel band, added in band order)."""
-    bands = _pixel_bands(offsets)
-    Hd = np.zeros((len(bands), feats.shape[1], jac.shape[2] + 4), np.float64)
     args = (np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
             float(min_alpha), float(max_alpha), np.asarray(background, np.float64),
             np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac))
-    run_threaded(lambda b: _fisher_kernel(*args, bands[b], Hd[b]), list(range(len(bands))))
-    return Hd.sum(axis=0)
+    return _band_sums(_fisher_kernel, args, offsets, (feats.shape[1], jac.shape[2] + 4))
 
 
 # ------------------------------------------------------------------------------------------------
