@@ -756,7 +756,6 @@ def _run_cached_ray(jobs: list[Job], cache, address: str, workers: int, job_fn, 
 
     records = {i: r for i, j in enumerate(jobs) if (r := cache.get(j)) is not None}
     todo = [i for i in range(len(jobs)) if i not in records]
-
     index_of = {id(jobs[i]): i for i in todo}
 
     def arrived(job, rec):
@@ -765,9 +764,8 @@ def _run_cached_ray(jobs: list[Job], cache, address: str, workers: int, job_fn, 
 
     try:
         if todo:
-            got = run_jobs_ray([jobs[i] for i in todo], address, workers=workers, job_fn=job_fn,
-                               progress=progress, on_result=arrived)
-            records.update(zip(todo, got))
+            run_jobs_ray([jobs[i] for i in todo], address, workers=workers, job_fn=job_fn,
+                         progress=progress, on_result=arrived)
     except BaseException as e:
         stop = interrupt_in(e)
         if stop is None:

@@ -224,7 +224,10 @@ def test_a_ray_sweep_caches_each_run_as_it_arrives(tmp_path, monkeypatch):
 
     def serial_rest(jobs, address, *, on_result=None, **kwargs):
         rerun.extend(jobs)
-        return [_fake_run(j) for j in jobs]
+        out = [_fake_run(j) for j in jobs]
+        for j, r in zip(jobs, out):
+            on_result(j, r)  # as run_jobs_ray does for every record that comes back
+        return out
 
     monkeypatch.setattr(X, "run_jobs_ray", serial_rest)
     X.run_benchmark(spec, tmp_path / "out", progress=False, ray_address="local", job_fn=_fake_run)
