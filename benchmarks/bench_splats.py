@@ -26,7 +26,7 @@ from benchmarks._common import best_cpu_time, best_time, parse_args, write_resul
 from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose
 from drake_riskview.config import RenderConfig
 from drake_riskview.fisher import fisher_diagonal
-from drake_riskview.render import PairCapture, render_gaussians
+from drake_riskview.render import PairCapture, compositing_rules, render_gaussians
 from drake_riskview.splats import random_room_map
 
 ROOM = (6.0, 5.0, 2.5)  # metres
@@ -96,8 +96,7 @@ def _fwd_bwd(gmap, cam, X_WC, cfg):
             p.grad = None
         rgb, depth, alpha = render_gaussians(
             gmap.means, gmap.scales(), None, gmap.opacities(), gmap.colors(), cam, X_WC,
-            background=cfg.background, sigma_extent=cfg.sigma_extent, eps2d=cfg.eps2d,
-            min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
+            background=cfg.background, eps2d=cfg.eps2d, **compositing_rules(cfg),
         )
         (rgb.sum() + depth.sum() + alpha.sum()).backward()
         return alpha

@@ -2,16 +2,18 @@
 
 The rules are `render.py`'s (and `render_dense.py`'s contract): a (pixel, splat) pair counts
 when dᵀΣ⁻¹d ≤ k² and α = min(max_alpha, o·exp(−½ dᵀΣ⁻¹d)) ≥ min_alpha; pairs are composited
-front to back, w = α T. These kernels compute the same numbers as the torch ops in
+front to back, w = α T, and a pixel stops once T has fallen below min_transmittance (the later
+pairs add nothing). These kernels compute the same numbers as the torch ops in
 `render.py`, fused into one pass per pixel (no per-pair temporaries), with float64 accumulators:
 
 - `enumerate_pairs`: the candidate pairs of every splat's ellipse as a counting sort by pixel
   (stable: the depth order survives inside each pixel);
 - `composite_forward`: Σ w c, Σ w z, Σ w per pixel, reading each pair's splat features through
-  its splat row (no per-pair copy);
+  its splat row (no per-pair copy), and each composited pair's Gaussian value for the backward;
 - `composite_backward`: the first-order gradient of a loss w.r.t. the splat features, summed
   over each splat's pairs, in one pass per pixel (the 3DGS backward: ∂L/∂α from the weights
-  after each pair, recovered from the pixel's total, which the forward's sums give).
+  after each pair, recovered from the pixel's total, which the forward's sums give; α from the
+  forward's Gaussian values, so the exp is not evaluated twice).
 - `fisher_pairs`: the Fisher diagonal's per-pair chain rule (fisher.py), in one pass;
 - `project_isotropic` / `project_isotropic_backward`: `render.project_gaussians`' EWA projection
   of isotropic splats and its first-order backward.
@@ -40,17 +42,6 @@ def _row_bounds(my, cyy, r2, H):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _col_bounds(mx, A, B, C, dy, r2, W, slack):
-    """(u0, u1) the pixel columns of the ellipse's row at offset dy (empty when u1 < u0)."""
-    disc = (r2 - (C - B * B / A) * dy * dy) / A
-    if disc < 0.0:
-        return 1.0, 0.0
-    half = math.sqrt(disc) + slack
-    centre = mx - B * dy / A
-    return max(math.ceil(centre - half), 0.0), min(math.floor(centre + half), W - 1.0)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _ellipse_kernel(mean2d, cov_yy, conic, opac, H, ext2, min_alpha, slack, r2, rows):
     """Per splat: r2 [n], the squared radius its pairs are enumerated to, and rows [n, 2] its
     first and last pixel row (last < first when it reaches no pixel)."""
@@ -66,11 +57,10 @@ def _ellipse_kernel(mean2d, cov_yy, conic, opac, H, ext2, min_alpha, slack, r2, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _visit_pairs(mean2d, conic, r2, rows, W, slack, part, counts, offsets, sid):
-    """Walk every splat's ellipse rows (`_ellipse_kernel`; those of the set part = (b, n): the
-    rows ≡ b mod n) and columns in splat order. Counting pass (sid empty): counts[pix] += 1.
-    Filling pass: sid[offsets[pix]++] = splat."""
-    fill = sid.shape[0] > 0
+def _count_pairs(mean2d, conic, r2, rows, row_start, W, slack, part, counts, spans):
+    """Counting pass over the ellipse rows (`_ellipse_kernel`) of the set part = (b, n), the rows
+    ≡ b mod n: each row's exact column interval, widened by slack, goes to spans[row_start[s] +
+    v − v0] = (u0, u1) (empty when u1 < u0), and counts[pix] += 1 for each of its pixels."""
     b, n = part[0], part[1]
     for s in range(mean2d.shape[0]):
         v0, v1 = rows[s, 0], rows[s, 1]
@@ -78,15 +68,34 @@ def _visit_pairs(mean2d, conic, r2, rows, W, slack, part, counts, offsets, sid):
             continue
         A, B, C = float(conic[s, 0]), float(conic[s, 1]), float(conic[s, 2])
         mx, my = float(mean2d[s, 0]), float(mean2d[s, 1])
+        inv_a = 1.0 / A
+        b_a, width = B * inv_a, C - B * B * inv_a  # the centre's shift and the width per row
         for vi in range(v0 + (b - v0) % n, v1 + 1, n):
-            u0, u1 = _col_bounds(mx, A, B, C, vi - my, r2[s], W, slack)
+            dy, k = vi - my, row_start[s] + vi - v0
+            disc = (r2[s] - width * dy * dy) * inv_a
+            spans[k, 0], spans[k, 1] = 1, 0
+            if disc < 0.0:
+                continue
+            half, centre = math.sqrt(disc) + slack, mx - b_a * dy
+            u0, u1 = max(math.ceil(centre - half), 0.0), min(math.floor(centre + half), W - 1.0)
+            spans[k, 0], spans[k, 1] = int(u0), int(u1)
             for ui in range(int(u0), int(u1) + 1):
+                counts[vi * W + ui] += 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _fill_pairs(rows, row_start, spans, W, part, cursor, sid):
+    """Filling pass over the rows of the set part (`_count_pairs`' spans), in splat order:
+    sid[cursor[pix]++] = splat."""
+    b, n = part[0], part[1]
+    for s in range(rows.shape[0]):
+        v0, v1 = rows[s, 0], rows[s, 1]
+        for vi in range(v0 + (b - v0) % n, v1 + 1, n):
+            k = row_start[s] + vi - v0
+            for ui in range(spans[k, 0], spans[k, 1] + 1):
                 p = vi * W + ui
-                if fill:
-                    sid[offsets[p]] = s
-                    offsets[p] += 1
-                else:
-                    counts[p] += 1
+                sid[cursor[p]] = s
+                cursor[p] += 1
 
 
 # Parts each compiled pass is split into, run on threads (threads.py). Fixed, so the results
@@ -132,41 +141,62 @@ def enumerate_pairs(
     r2, rows = np.zeros(n), np.empty((n, 2), np.int64)
     _ellipse_kernel(mean2d, np.ascontiguousarray(cov_yy), conic, np.ascontiguousarray(opac), int(H),
                     float(sigma_extent) ** 2, float(min_alpha), float(slack), r2, rows)
-    args = (mean2d, conic, r2, rows, int(W), float(slack))
+    row_start = np.zeros(n + 1, np.int64)
+    np.cumsum(np.maximum(rows[:, 1] - rows[:, 0] + 1, 0), out=row_start[1:])
+    spans = np.empty((row_start[n], 2), np.int32)
     P = int(H) * int(W)
-    counts, nothing = np.zeros(P, np.int64), np.zeros(0, np.int64)
-    parts = _row_sets()
-    run_threaded(lambda part: _visit_pairs(*args, part, counts, counts, nothing), parts)
+    counts, parts = np.zeros(P, np.int64), _row_sets()
+    run_threaded(lambda part: _count_pairs(mean2d, conic, r2, rows, row_start, int(W), float(slack),
+                                           part, counts, spans), parts)
     offsets = np.zeros(P + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     sid = np.empty(offsets[P], np.int64)
     cursor = offsets[:P].copy()
-    run_threaded(lambda part: _visit_pairs(*args, part, counts, cursor, sid), parts)
+    run_threaded(lambda part: _fill_pairs(rows, row_start, spans, int(W), part, cursor, sid), parts)
     return offsets, sid
 
 
+def _pair_constants(fs: np.ndarray, W: int, P: int, sigma_extent: float, min_alpha: float,
+                    max_alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rc [4] = (½, k², min_alpha, max_alpha), coords [max(W, H)] = 0, 1, 2, ...) in the dtype of
+    the features fs, so `_pair` computes a pair in that precision (a float32 map's exp is float32,
+    as torch's is) while the sums over pairs stay float64."""
+    rc = np.array([0.5, float(sigma_extent) ** 2, min_alpha, max_alpha], fs.dtype)
+    return rc, np.arange(max(int(W), P // max(int(W), 1)), dtype=fs.dtype)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _pair(fs, s, u, v, ext2, min_alpha, max_alpha):
-    """(α, g, dx, dy, live) of splat row s at pixel (u, v); α = 0 when the pair fails a rule."""
+def _pair(fs, s, u, v, rc):
+    """(α, g, dx, dy, live) of splat row s at pixel (u, v) (`_pair_constants`' coordinates); α = 0
+    when the pair fails a rule. In the features' precision, the torch ops' order of operations."""
     dx, dy = u - fs[s, 0], v - fs[s, 1]
-    maha = fs[s, 2] * dx * dx + 2.0 * fs[s, 3] * dx * dy + fs[s, 4] * dy * dy
-    g = math.exp(-0.5 * maha)
+    cross = fs[s, 3] * dx * dy
+    maha = fs[s, 2] * dx * dx + (cross + cross) + fs[s, 4] * dy * dy
+    g = math.exp(-(rc[0] * maha))
     raw = fs[s, 5] * g
-    alpha = min(raw, max_alpha)
-    if maha > ext2 or alpha < min_alpha:
+    alpha = min(raw, rc[3])
+    if maha > rc[1] or alpha < rc[2]:
         return 0.0, g, dx, dy, False
-    return alpha, g, dx, dy, raw <= max_alpha
+    return alpha, g, dx, dy, raw <= rc[3]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _alpha(fs, s, gauss, rc):
+    """(α, live) of a pair of splat row s from its rule-checked Gaussian value (0: it fails)."""
+    raw = fs[s, 5] * gauss
+    return min(raw, rc[3]), gauss > 0.0 and raw <= rc[3]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _forward_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, pixels, out):
+def _forward_kernel(fs, sid, offsets, W, rc, xy, min_t, pixels, out, gs):
     """`composite_forward` over the pixels [pixels[0], pixels[1])."""
     for p in range(pixels[0], pixels[1]):
-        u, v = float(p % W), float(p // W)
+        u, v = xy[p % W], xy[p // W]
         T, c0, c1, c2, z, acc = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for i in range(offsets[p], offsets[p + 1]):
             s = sid[i]
-            alpha = _pair(fs, s, u, v, ext2, min_alpha, max_alpha)[0]
+            alpha, gauss = _pair(fs, s, u, v, rc)[:2]
+            gs[i] = gauss if alpha > 0.0 else 0.0
             w = alpha * T
             c0 += w * fs[s, 6]
             c1 += w * fs[s, 7]
@@ -174,6 +204,8 @@ def _forward_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, pixels, out
             z += w * fs[s, 9]
             acc += w
             T *= 1.0 - alpha
+            if T < min_t:
+                break
         out[0, p], out[1, p], out[2, p], out[3, p], out[4, p] = c0, c1, c2, z, acc
 
 
@@ -181,15 +213,17 @@ def composite_forward(
     feats: np.ndarray,  # [FEAT_DIM, n] features of each splat row
     sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
     offsets: np.ndarray,  # [P + 1] int64, pixel p's pairs are offsets[p]:offsets[p+1]
-    W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
-) -> np.ndarray:
-    """[5, P] float64 per pixel: Σ w c (3 rows), Σ w z (metres), Σ w (what `composite_backward`
-    takes as `out`; the caller casts it to its dtype)."""
-    out = np.empty((5, offsets.shape[0] - 1), np.float64)
-    args = (np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
-            float(min_alpha), float(max_alpha))
-    run_threaded(lambda pixels: _forward_kernel(*args, pixels, out), _pixel_bands(offsets))
-    return out
+    W: int, sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(sums [5, P] float64, gauss [M] the dtype of feats): per pixel Σ w c (3 rows), Σ w z
+    (metres), Σ w (the caller casts them to its dtype); per pair exp(−½ dᵀΣ⁻¹d), 0 where the pair
+    fails a rule, unset after its pixel stops. `composite_backward` takes both."""
+    fs, P = np.ascontiguousarray(feats.T), offsets.shape[0] - 1
+    out, gauss = np.empty((5, P), np.float64), np.empty(sid.shape[0], fs.dtype)
+    args = (fs, sid, offsets, int(W), *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha),
+            float(min_transmittance))
+    run_threaded(lambda pixels: _forward_kernel(*args, pixels, out, gauss), _pixel_bands(offsets))
+    return out, gauss
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -199,26 +233,29 @@ def _dl_dw(fs, s, G, p):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _backward_kernel(fs, sid, offsets, G, out, W, ext2, min_alpha, max_alpha, pixels, g):
+def _backward_kernel(fs, sid, offsets, G, out, gs, W, rc, xy, min_t, pixels, g):
     """g [n, FEAT_DIM] float64 += ∂L/∂(splat features) over the pairs of the pixels
     [pixels[0], pixels[1]), in one front-to-back pass per pixel. ∂L/∂α of a pair needs the sum of
     w ∂L/∂w over the later pairs: the pixel's total Σ w ∂L/∂w = Σ_c out_c G_c (the forward's
-    sums against the output gradient) minus the running sum over the pairs so far."""
+    sums against the output gradient) minus the running sum over the pairs so far. α and live
+    come from the forward's Gaussian values gs [M], so α and T are the forward's, bit for bit."""
     for p in range(pixels[0], pixels[1]):
-        u, v = float(p % W), float(p // W)
+        u, v = xy[p % W], xy[p // W]
         total = out[4, p] * G[4, p]
         for c in range(4):
             total += out[c, p] * G[c, p]
         T, done = 1.0, 0.0
         for i in range(offsets[p], offsets[p + 1]):
             s = sid[i]
-            alpha, gauss, dx, dy, live = _pair(fs, s, u, v, ext2, min_alpha, max_alpha)
+            gauss = gs[i]
+            alpha, live = _alpha(fs, s, gauss, rc)
             f = _dl_dw(fs, s, G, p)
             w = alpha * T
             done += w * f
             for c in range(4):
                 g[s, 6 + c] += w * G[c, p]
             if live:
+                dx, dy = u - fs[s, 0], v - fs[s, 1]
                 g_alpha = T * f - (total - done) / (1.0 - alpha)
                 g_maha = -0.5 * g_alpha * alpha
                 g[s, 0] -= 2.0 * g_maha * (fs[s, 2] * dx + fs[s, 3] * dy)
@@ -228,6 +265,8 @@ def _backward_kernel(fs, sid, offsets, G, out, W, ext2, min_alpha, max_alpha, pi
                 g[s, 4] += g_maha * dy * dy
                 g[s, 5] += g_alpha * gauss
             T *= 1.0 - alpha
+            if T < min_t:
+                break
 
 
 def composite_backward(
@@ -235,15 +274,16 @@ def composite_backward(
     sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
     offsets: np.ndarray,  # [P + 1] int64
     g_out: np.ndarray,  # [5, P] ∂L/∂(the outputs of composite_forward)
-    out: np.ndarray,  # [5, P] float64, composite_forward's result for these feats and pairs
-    W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
+    forward: tuple,  # composite_forward's (sums, gauss) for these feats and pairs
+    W: int, sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
 ) -> np.ndarray:
     """[FEAT_DIM, n] ∂L/∂feats summed over each splat row's pairs (float64 sums per pixel band,
     added in band order), the dtype of feats. With sid = arange(M) and per-pair feats, the
-    gradient of every pair."""
-    args = (np.ascontiguousarray(feats.T), sid, offsets, np.ascontiguousarray(g_out),
-            np.ascontiguousarray(out, dtype=np.float64), int(W), float(sigma_extent) ** 2,
-            float(min_alpha), float(max_alpha))
+    gradient of every pair. The rules are the forward's (its Gaussian values already apply
+    sigma_extent and min_alpha)."""
+    (sums, gauss), fs, P = forward, np.ascontiguousarray(feats.T), offsets.shape[0] - 1
+    args = (fs, sid, offsets, np.ascontiguousarray(g_out), sums, gauss, int(W),
+            *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha), float(min_transmittance))
     g = _band_sums(_backward_kernel, args, offsets, (feats.shape[1], feats.shape[0]))
     return np.ascontiguousarray(g.T.astype(feats.dtype))
 
@@ -255,7 +295,7 @@ def _channel_dl_dw(fs, s, c, bg):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _fisher_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, bg, cw, jac, pixels, Hd):
+def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, pixels, Hd):
     """Hd [n, nθ + 4] float64 += Σ_pixels Σ_c cw[c] (∂out_c/∂θ)² per splat row over the pixels
     [pixels[0], pixels[1]), θ = the columns of jac [n, 6, nθ] (∂(u, v, A, B, C, z)/∂θ), then
     opacity and the 3 colours. A pair's gradient in channel c is ∂α-term g_maha_c · E + (depth
@@ -266,17 +306,20 @@ def _fisher_kernel(fs, sid, offsets, W, ext2, min_alpha, max_alpha, bg, cw, jac,
     keep = np.empty((most, 6))  # α, g, dx, dy, T, live
     total, done, E, row = np.empty(4), np.empty(4), np.empty(n_theta), np.empty(n_theta + 4)
     for p in range(p0, p1):
-        u, v = float(p % W), float(p // W)
+        u, v = xy[p % W], xy[p // W]
         T, first, last = 1.0, offsets[p], offsets[p + 1]
         total[:] = 0.0
-        for i in range(first, last):
-            alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, ext2, min_alpha, max_alpha)
+        for i in range(first, offsets[p + 1]):
+            alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, rc)
             j = i - first
             keep[j, 0], keep[j, 1], keep[j, 2] = alpha, gauss, dx
             keep[j, 3], keep[j, 4], keep[j, 5] = dy, T, 1.0 if live else 0.0
             for c in range(4):
                 total[c] += alpha * T * _channel_dl_dw(fs, sid[i], c, bg)
             T *= 1.0 - alpha
+            if T < min_t:
+                last = i + 1  # the pixel stops here: the later pairs add nothing
+                break
         done[:] = 0.0
         for i in range(first, last):
             s, j = sid[i], i - first
@@ -313,13 +356,14 @@ def fisher_pairs(
     jac: np.ndarray,  # [n, 6, nθ] ∂(mean2d, conic, depth)/∂θ per splat
     background: np.ndarray,  # [3] RGB the image composites over
     channel_weights: np.ndarray,  # [4] weights of R, G, B and depth
-    W: int, sigma_extent: float, min_alpha: float, max_alpha: float,
+    W: int, sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
 ) -> np.ndarray:
     """[n, nθ + 4] float64 Fisher diagonal Σ_pixels Σ_c w_c (∂out_pc/∂q)² per splat: for the nθ
     parameters of jac (chained through the projection), the opacity and the 3 colours (summed
     per pixel band, added in band order)."""
-    args = (np.ascontiguousarray(feats.T), sid, offsets, int(W), float(sigma_extent) ** 2,
-            float(min_alpha), float(max_alpha), np.asarray(background, np.float64),
+    fs, P = np.ascontiguousarray(feats.T), offsets.shape[0] - 1
+    args = (fs, sid, offsets, int(W), *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha),
+            float(min_transmittance), np.asarray(background, np.float64),
             np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac))
     return _band_sums(_fisher_kernel, args, offsets, (feats.shape[1], jac.shape[2] + 4))
 

@@ -167,6 +167,9 @@ class RenderConfig:
     background: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # RGB in [0, 1]
     min_alpha: float = 1.0 / 255.0  # contributions below this are dropped
     max_alpha: float = 0.99  # per-splat alpha clamp
+    # A pixel stops compositing once its transmittance has fallen below this (the early stop of
+    # 3DGS and gsplat, their value): the splats behind it would change it by less; 0: never stop.
+    min_transmittance: float = 1e-4
     sigma_extent: float = 3.0  # splat footprint half-width in 2-D standard deviations
     eps2d: float = 0.3  # pixels², low-pass dilation of projected covariances (as 3DGS)
 
@@ -625,7 +628,8 @@ NONNEGATIVE_FIELDS = (
     "risk.alpha_cap", "risk.floor_max_z", "risk.floor_sigmas",
 )
 UNIT_FIELDS = (  # in [0, 1]
-    "render.min_alpha", "render.max_alpha", "mapping.min_overlap", "mapping.init_opacity",
+    "render.min_alpha", "render.max_alpha", "render.min_transmittance", "mapping.min_overlap",
+    "mapping.init_opacity",
     "mapping.densify_alpha", "mapping.prune_opacity", "risk.min_opacity", "risk.column_free_fraction",
     "risk.occupied_hit_fraction",
 )

@@ -36,6 +36,7 @@ from drake_riskview.render import (
     FEAT_MEAN2D,
     FEAT_OPACITY,
     PairCapture,
+    compositing_rules,
     _enumerate_pairs,
     _gather_rows,
     _scatter_rows,
@@ -141,9 +142,9 @@ def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -
 
 def _per_splat_compiled(proj, opac, colors, jac, camera, bg, cw, cfg) -> torch.Tensor:
     """[n, nθ + 4] (θ..., opacity, colour) Fisher per projected splat, compiled (no graph)."""
-    rules = (cfg.sigma_extent, cfg.min_alpha, cfg.max_alpha)
+    rules = tuple(compositing_rules(cfg).values())
     sid, offsets = _enumerate_pairs(proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(),
-                                    opac, camera.height, camera.width, *rules)
+                                    opac, camera.height, camera.width, *rules[:3])
     feats = splat_features(proj, opac, colors).detach()
     H = composite_cpu.fisher_pairs(feats.numpy(), sid.numpy(), offsets.numpy(), jac.detach().numpy(),
                                    bg.detach().numpy(), cw, camera.width, *rules)
@@ -156,8 +157,7 @@ def _per_splat_torch(proj, opac, colors, jac, camera, bg, cw, cfg, create_graph)
     None when no pair is in view."""
     cap = PairCapture(detach=not create_graph)
     rgb, depth, _ = rasterize_projected(
-        proj, opac, colors, camera, background=bg,
-        sigma_extent=cfg.sigma_extent, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha, capture=cap,
+        proj, opac, colors, camera, background=bg, **compositing_rules(cfg), capture=cap,
     )
     if cap.sid.shape[0] == 0:
         return None
@@ -215,8 +215,8 @@ def naive_squared_sum(
     with torch.enable_grad():
         rgb, depth, _ = render_gaussians(
             leaves["means"], torch.exp(leaves["log_scales"]), quats, leaves["opacities"],
-            leaves["colors"], camera, X_WC, background=map_background(gmap, cfg), sigma_extent=cfg.sigma_extent,
-            eps2d=cfg.eps2d, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
+            leaves["colors"], camera, X_WC, background=map_background(gmap, cfg), eps2d=cfg.eps2d,
+            **compositing_rules(cfg),
         )
         sums = [rgb[..., 0].sum(), rgb[..., 1].sum(), rgb[..., 2].sum(), depth.sum()]
         for s, weight in zip(sums, cw):

@@ -85,6 +85,16 @@ class _Keyframe:
     sky: torch.Tensor  # [H, W] bool, depth beyond the far plane (nothing there): background pixels
     X_WC: torch.Tensor  # [4, 4] pose used for mapping
     p_WQ: np.ndarray  # [M, 3] subsampled world points, for the overlap test
+    loss_weights: tuple[torch.Tensor, torch.Tensor]  # [H, W] colour and depth L1 weight per pixel
+
+
+def _loss_weights(valid: torch.Tensor, sky: torch.Tensor, fit_background: bool, dtype
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """([H, W] colour, [H, W] depth) per-pixel weights that make the keyframe loss two means: the
+    colour L1 over the valid (and, with ``fit_background``, sky) pixels and their 3 channels, the
+    depth L1 over the valid ones (0 elsewhere; a product, so the loss needs no boolean gathers)."""
+    mc = (valid | sky) if fit_background else valid
+    return (mc.to(dtype) / (3 * max(int(mc.sum()), 1)), valid.to(dtype) / max(int(valid.sum()), 1))
 
 
 def _check_config(cfg: MappingConfig) -> None:
@@ -140,19 +150,16 @@ def render_view(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: Ren
     `render.map_background` (the map's estimated one, else ``render_cfg.background``).
 
     Uses the fast `render.render_gaussians` (CPU)."""
-    from drake_riskview.render import map_background, render_gaussians
+    from drake_riskview.render import compositing_rules, map_background, render_gaussians
 
-    means, scales, quats = gmap.means, gmap.scales(), gmap.quats
-    op, col = gmap.opacities(), gmap.colors()
+    rows = None
     if frustum_margin is not None and frustum_margin > 0 and len(gmap) > 0:
-        idx = torch.nonzero(frustum_mask(means, camera, X_WC, frustum_margin,
+        rows = torch.nonzero(frustum_mask(gmap.means, camera, X_WC, frustum_margin,
                                           pad_px=FRUSTUM_PAD_PX)).squeeze(1)
-        means, scales, op, col = means[idx], scales[idx], op[idx], col[idx]
-        quats = None if quats is None else quats[idx]
     return render_gaussians(
-        means, scales, quats, op, col, camera, X_WC,
-        background=map_background(gmap, render_cfg), sigma_extent=render_cfg.sigma_extent,
-        eps2d=render_cfg.eps2d, min_alpha=render_cfg.min_alpha, max_alpha=render_cfg.max_alpha,
+        gmap.means, gmap.scales(), gmap.quats, gmap.opacities(), gmap.colors(), camera, X_WC,
+        background=map_background(gmap, render_cfg), eps2d=render_cfg.eps2d,
+        **compositing_rules(render_cfg), rows=rows,
     )
 
 
@@ -251,7 +258,8 @@ class SplatMapper:
         added = self._densify(rgb_t, depth_t, valid, X_t)
 
         p_over, _ = backproject_depth(depth_t.numpy(), self.camera, X_used, stride=self.cfg.overlap_stride)
-        kf = _Keyframe(rgb_t, depth_t, valid, sky, X_t, p_over)
+        kf = _Keyframe(rgb_t, depth_t, valid, sky, X_t, p_over,
+                       _loss_weights(valid, sky, self.cfg.fit_background, dtype))
         window = self._select_window(kf)
         self._keyframes.append(kf)
         index = len(self._keyframes) - 1
@@ -476,10 +484,9 @@ class SplatMapper:
         """L1 colour over the valid (and, with ``fit_background``, sky) pixels + ψ · L1 depth over
         the valid ones, each a mean over its pixels."""
         rgb, depth, _ = render_view(self.map, self.camera, kf.X_WC, self.render_cfg, self.cfg.frustum_margin)
-        m = kf.valid
-        mc = (m | kf.sky) if self.cfg.fit_background else m
-        l_c = (rgb - kf.rgb).abs().sum(-1)[mc].sum() / (3 * mc.sum().clamp_min(1))
-        l_d = (depth - kf.depth).abs()[m].sum() / m.sum().clamp_min(1)
+        w_c, w_d = kf.loss_weights
+        l_c = ((rgb - kf.rgb).abs().sum(-1) * w_c).sum()
+        l_d = ((depth - kf.depth).abs() * w_d).sum()  # depth is 0 where invalid: finite
         return l_c + self.cfg.depth_weight * l_d
 
     def _window_schedule(self, window_idx: list[int]) -> list[list[int]]:
@@ -552,7 +559,7 @@ class SplatMapper:
             {"params": [params["log_scales"]], "lr": cfg.lr_scales * lr_factor},
             {"params": [params["opacity_logits"]], "lr": cfg.lr_opacities * lr_factor},
             {"params": [params["sh0"]], "lr": cfg.lr_colors * lr_factor},
-        ], eps=1e-15)
+        ], eps=1e-15, fused=True)  # one pass per tensor (fewer small ops per step)
         losses = []
         try:
             for views in schedule:

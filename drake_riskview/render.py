@@ -43,6 +43,13 @@ _DEFAULTS = RenderConfig()  # keyword defaults: the same as the config's
 _BOX_SLACK = 1e-6
 
 
+def compositing_rules(cfg: RenderConfig) -> dict[str, float]:
+    """The contract's compositing rules of `cfg` as the keyword arguments the renderers take
+    (sigma_extent, min_alpha, max_alpha, min_transmittance), in that order."""
+    return {"sigma_extent": cfg.sigma_extent, "min_alpha": cfg.min_alpha,
+            "max_alpha": cfg.max_alpha, "min_transmittance": cfg.min_transmittance}
+
+
 class RenderOutput(NamedTuple):
     rgb: torch.Tensor  # [H, W, 3] in [0, 1] (plus background)
     depth: torch.Tensor  # [H, W] metres, expected depth Σ w z (not normalised by alpha)
@@ -132,17 +139,22 @@ def project_gaussians(
     eps2d: float,
     *,
     compiled: bool = True,
+    rows: torch.Tensor | None = None,  # [K] long: project only these splats (e.g. a frustum cull)
 ) -> Projected:
-    """EWA projection of the splats in front of the near plane, sorted front to back.
+    """EWA projection of the splats (of `rows`) in front of the near plane, sorted front to back;
+    each input is gathered once, by the sorted index.
 
     Isotropic splats on the CPU under a pose that needs no gradient take the compiled closed
     form (`_ProjectIsotropic`) when ``compiled``; a caller that differentiates the result twice
     or batched (fisher.py's Jacobian) passes ``compiled=False`` for the torch ops."""
     R_CW = X_WC[:3, :3].T
-    p_C = (means - X_WC[:3, 3]) @ R_CW.T  # [N, 3]
-    index = torch.nonzero(p_C[:, 2].detach() > camera.near).squeeze(1)
-    index = index[torch.argsort(p_C[index, 2].detach())]
-    p_C, s = p_C[index], scales[index]
+    with torch.no_grad():
+        cand = torch.arange(means.shape[0], device=means.device) if rows is None else rows
+        z = (means.detach()[cand] - X_WC[:3, 3].detach()) @ R_CW[2].detach()  # [K] camera depth
+        index = cand[z > camera.near]
+        index = index[torch.argsort(z[z > camera.near])]
+    p_C = (means[index] - X_WC[:3, 3]) @ R_CW.T  # [n, 3]
+    s = scales[index]
     if (compiled and quats is None and s.shape[1] == 1 and means.device.type == "cpu"
             and not X_WC.requires_grad):
         M, cam = _compiled_projection(camera, R_CW, eps2d)
@@ -287,12 +299,15 @@ def _pair_alpha(feats, uv, sigma_extent, min_alpha, max_alpha):
     return alpha, g, dx, dy, live
 
 
-def _transmittance(alpha, seg_first):
-    """T [M] before each pair within its pixel: exp of a segmented exclusive cumsum of log(1−α),
-    accumulated in float64 (pairs of all pixels share one cumsum)."""
+def _transmittance(alpha, seg_first, min_transmittance):
+    """(T [M] before each pair within its pixel, kept [M] bool). T is the exp of a segmented
+    exclusive cumsum of log(1−α), accumulated in float64 (pairs of all pixels share one cumsum);
+    kept marks the pairs composited before the pixel stops, those with T ≥ min_transmittance (a
+    prefix of each pixel's pairs: T only falls)."""
     log1m = torch.log1p(-alpha).to(torch.float64)
     excl = torch.cumsum(log1m, 0) - log1m
-    return torch.exp((excl - excl.index_select(0, seg_first)).to(alpha.dtype))
+    T = torch.exp(excl - excl.index_select(0, seg_first))
+    return T.to(alpha.dtype), T.detach() >= min_transmittance
 
 
 class _Pairs(NamedTuple):
@@ -316,12 +331,15 @@ class _Pairs(NamedTuple):
 
 
 def _pair_terms(feats, pairs: _Pairs, rules):
-    """(per-pair feats [FEAT_DIM, M], pix [M], α, g, dx, dy, live [M], T [M]) in torch ops."""
+    """(per-pair feats [FEAT_DIM, M], pix [M], α, g, dx, dy, live [M], T [M]) in torch ops;
+    α = 0 and live = False for the pairs after each pixel stops (`_transmittance`)."""
     pix = pairs.pix()
     pf = feats if pairs.gathered else _GatherRows.apply(feats, pairs.sid)
     uv = _gather_rows(_pixel_grid(pairs.H, pairs.W, feats.dtype, feats.device), pix)
-    alpha, g, dx, dy, live = _pair_alpha(pf, uv, *rules)
-    return pf, pix, alpha, g, dx, dy, live, _transmittance(alpha, pairs.offsets.index_select(0, pix))
+    alpha, g, dx, dy, live = _pair_alpha(pf, uv, *rules[:3])
+    T, kept = _transmittance(alpha, pairs.offsets.index_select(0, pix), rules[3])
+    alpha = torch.where(kept, alpha, torch.zeros_like(alpha))
+    return pf, pix, alpha, g, dx, dy, live & kept, T
 
 
 def _composite_torch(feats, pairs: _Pairs, rules) -> torch.Tensor:
@@ -361,15 +379,15 @@ class _RasterizePairs(torch.autograd.Function):
     same closed form in torch ops."""
 
     @staticmethod
-    def forward(ctx, feats, pairs: _Pairs, sigma_extent, min_alpha, max_alpha):
-        rules = (sigma_extent, min_alpha, max_alpha)
+    def forward(ctx, feats, pairs: _Pairs, sigma_extent, min_alpha, max_alpha, min_transmittance):
+        rules = (sigma_extent, min_alpha, max_alpha, min_transmittance)
         ctx.pairs, ctx.rules, ctx.sums = pairs, rules, None
         ctx.save_for_backward(feats)
         if feats.device.type != "cpu":
             return _composite_torch(feats, pairs, rules)
-        ctx.sums = composite_cpu.composite_forward(  # float64, what the compiled backward reads
+        ctx.sums = composite_cpu.composite_forward(  # (sums, gauss): what the compiled backward reads
             feats.detach().numpy(), pairs.sid.numpy(), pairs.offsets.numpy(), pairs.W, *rules)
-        return torch.from_numpy(ctx.sums).to(feats.dtype)
+        return torch.from_numpy(ctx.sums[0]).to(feats.dtype)
 
     @staticmethod
     def backward(ctx, g_out):  # g_out [5, P]
@@ -380,7 +398,7 @@ class _RasterizePairs(torch.autograd.Function):
             g_feats = torch.from_numpy(composite_cpu.composite_backward(
                 feats.detach().numpy(), ctx.pairs.sid.numpy(), ctx.pairs.offsets.numpy(),
                 g_out.detach().numpy(), ctx.sums, ctx.pairs.W, *ctx.rules))
-        return g_feats, None, None, None, None
+        return g_feats, None, None, None, None, None
 
 
 def composite_pairs(
@@ -391,11 +409,13 @@ def composite_pairs(
     sigma_extent: float,
     min_alpha: float,
     max_alpha: float,
+    min_transmittance: float,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Front-to-back compositing of per-pixel-grouped pairs: flat (rgb [P,3], depth [P], acc [P]).
 
-    Pairs failing the contract's rules get α = 0 (they then change nothing)."""
-    out = _RasterizePairs.apply(feats, pairs, sigma_extent, min_alpha, max_alpha)
+    Pairs failing the contract's rules, or after their pixel stops, get α = 0 (they then change
+    nothing)."""
+    out = _RasterizePairs.apply(feats, pairs, sigma_extent, min_alpha, max_alpha, min_transmittance)
     acc = out[4]
     rgb = out[:3].T + (1.0 - acc)[:, None] * background
     return rgb, out[3], acc
@@ -411,6 +431,7 @@ def rasterize_projected(
     sigma_extent: float,
     min_alpha: float,
     max_alpha: float,
+    min_transmittance: float,
     capture: PairCapture | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Composite projected splats; returns flat (rgb [P, 3], depth [P], alpha [P])."""
@@ -429,7 +450,7 @@ def rasterize_projected(
         pairs = pairs.per_pair()
     return composite_pairs(
         pairs, feats, background=background, sigma_extent=sigma_extent,
-        min_alpha=min_alpha, max_alpha=max_alpha,
+        min_alpha=min_alpha, max_alpha=max_alpha, min_transmittance=min_transmittance,
     )
 
 
@@ -447,21 +468,25 @@ def render_gaussians(
     eps2d: float = _DEFAULTS.eps2d,
     min_alpha: float = _DEFAULTS.min_alpha,
     max_alpha: float = _DEFAULTS.max_alpha,
+    min_transmittance: float = _DEFAULTS.min_transmittance,
+    rows: torch.Tensor | None = None,
     capture: PairCapture | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Render (rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) on the CPU; differentiable.
 
-    Same contract and defaults as `render_dense.render_dense`. ``capture`` is an internal hook
-    for fisher.py (see `PairCapture`).
+    Same contract and defaults as `render_dense.render_dense`. ``rows`` [K] long renders only
+    those splats (the others get no gradient), as if the inputs had been sliced by it.
+    ``capture`` is an internal hook for fisher.py (see `PairCapture`).
     """
     dtype = means.dtype
     X_WC = torch.as_tensor(X_WC, dtype=dtype, device=means.device)
     _check_inputs(means, scales, quats, opacities, colors, X_WC)
-    proj = project_gaussians(means, scales, quats, camera, X_WC, eps2d)
+    proj = project_gaussians(means, scales, quats, camera, X_WC, eps2d, rows=rows)
     bg = torch.as_tensor(background, dtype=dtype, device=means.device)
     rgb, depth, acc = rasterize_projected(
         proj, opacities[proj.index], colors[proj.index], camera, background=bg,
-        sigma_extent=sigma_extent, min_alpha=min_alpha, max_alpha=max_alpha, capture=capture,
+        sigma_extent=sigma_extent, min_alpha=min_alpha, max_alpha=max_alpha,
+        min_transmittance=min_transmittance, capture=capture,
     )
     H, W = camera.height, camera.width
     return rgb.reshape(H, W, 3), depth.reshape(H, W), acc.reshape(H, W)

@@ -18,6 +18,12 @@ same contract, stated here once:
 * Compositing front to back in order of the splat's camera depth z_i:
   w_pi = α_pi Π_{j before i} (1 − α_pj); rgb = Σ w c + (1 − A) bg; depth = Σ w z (expected
   depth, not normalised by A); alpha A = Σ w.
+* Early stop (as 3DGS and gsplat): a pixel stops once its transmittance has fallen below
+  min_transmittance: pairs whose Π_{j before i} (1 − α_pj) < min_transmittance get α = 0. Their
+  weights would have summed to less than min_transmittance, so rgb, depth / z_max and alpha move by
+  less than that; the cost per pixel is bounded by the surface in front rather than by the splats
+  behind it (0: composite every pair). 3DGS also drops the pair that crosses the threshold; here it
+  is kept, which is what makes the bound hold.
 """
 
 from __future__ import annotations
@@ -86,6 +92,7 @@ def render_dense(
     eps2d: float = _DEFAULTS.eps2d,
     min_alpha: float = _DEFAULTS.min_alpha,
     max_alpha: float = _DEFAULTS.max_alpha,
+    min_transmittance: float = _DEFAULTS.min_transmittance,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Render (rgb [H, W, 3], depth [H, W] metres, alpha [H, W]) by brute force; differentiable."""
     dtype = means.dtype
@@ -124,6 +131,7 @@ def render_dense(
     valid = (maha <= sigma_extent**2) & (alpha >= min_alpha)
     alpha = torch.where(valid, alpha, torch.zeros_like(alpha))
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1 - alpha[:, :-1]], 1), 1)
+    alpha = torch.where(trans.detach() >= min_transmittance, alpha, torch.zeros_like(alpha))
     w = alpha * trans  # [P, N]
     acc = w.sum(1)
     bg = torch.as_tensor(background, dtype=dtype)

@@ -10,6 +10,7 @@ from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
 from drake_riskview.fisher import fisher_diagonal, naive_squared_sum
+from drake_riskview.render import compositing_rules
 from drake_riskview.render_dense import render_dense
 from drake_riskview.splats import GaussianMap
 
@@ -36,8 +37,7 @@ def brute_jacobians(gmap, depth_weight, cfg=None):
 
     def f(m, o, c, ls):
         rgb, d, _ = render_dense(m, torch.exp(ls), gmap.quats, o[:, 0], c, CAM, X0,
-                                 background=cfg.background, sigma_extent=cfg.sigma_extent,
-                                 eps2d=cfg.eps2d, min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha)
+                                 background=cfg.background, eps2d=cfg.eps2d, **compositing_rules(cfg))
         return torch.cat([rgb.reshape(-1), math.sqrt(depth_weight) * d.reshape(-1)])
 
     inputs = (gmap.means, gmap.opacities()[:, None].detach(), gmap.colors().detach(), gmap.log_scales)
@@ -48,9 +48,28 @@ def brute_jacobians(gmap, depth_weight, cfg=None):
 @pytest.mark.parametrize("depth_weight", [1.0, 0.3])
 @pytest.mark.parametrize("create_graph", [False, True])  # compiled chain rule / torch ops
 def test_matches_brute_force_jacobian(kind, depth_weight, create_graph):
-    gmap = tiny_map(kind)
-    J = brute_jacobians(gmap, depth_weight)
-    kw = {"depth_weight": depth_weight, "create_graph": create_graph}
+    _check_against_brute_force(tiny_map(kind), RenderConfig(), depth_weight, create_graph)
+
+
+@pytest.mark.parametrize("create_graph", [False, True])
+def test_matches_brute_force_jacobian_where_pixels_stop_early(create_graph):
+    """An early stop that cuts pairs in most covered pixels: the compiled pass and the torch ops
+    stop where the dense renderer does."""
+    gmap = tiny_map("iso", n=40, seed=4)
+    gmap.opacity_logits.data += 3.0
+    cfg = RenderConfig(min_transmittance=0.3)
+    _, _, acc = render_dense(gmap.means, gmap.scales(), None, gmap.opacities(), gmap.colors(), CAM, X0,
+                             **compositing_rules(cfg))
+    _, _, acc_all = render_dense(gmap.means, gmap.scales(), None, gmap.opacities(), gmap.colors(), CAM, X0,
+                                 **(compositing_rules(cfg) | {"min_transmittance": 0.0}))
+    covered = acc_all > 0.5
+    assert ((acc_all - acc) > 1e-3)[covered].float().mean() > 0.3  # the stop cuts pairs in many pixels
+    _check_against_brute_force(gmap, cfg, 1.0, create_graph)
+
+
+def _check_against_brute_force(gmap, cfg, depth_weight, create_graph):
+    J = brute_jacobians(gmap, depth_weight, cfg)
+    kw = {"depth_weight": depth_weight, "create_graph": create_graph, "cfg": cfg}
     full = {k: v.detach() for k, v in fisher_diagonal(gmap, CAM, X0, param_set="full", **kw).items()}
     fast = {k: v.detach() for k, v in fisher_diagonal(gmap, CAM, X0, param_set="fast", **kw).items()}
     assert set(full) == set(NAMES) and set(fast) == {"means", "opacities"}

@@ -307,6 +307,29 @@ def test_background_is_the_median_sky_colour():
     assert float(m0.render(X)[0][:4].max()) < 0.1
 
 
+@pytest.mark.parametrize("fit_background", [True, False])
+def test_keyframe_loss_is_the_two_masked_means(fit_background):
+    """The keyframe loss against its definition with boolean masks: the mean L1 colour over the
+    valid pixels (and the sky ones with fit_background) and channels + depth_weight × the mean
+    L1 depth over the valid ones; NaN, 0 and +inf depth pixels change nothing."""
+    rgb, depth = plane_frame()
+    rgb[:6], depth[:6] = 0.9, np.inf  # sky
+    depth[:, :5], depth[-3:] = np.nan, 0.0
+    cfg = MappingConfig(iterations_per_keyframe=3, update_fisher_prior=False, depth_weight=0.7,
+                        fit_background=fit_background)
+    m = SplatMapper(CAM, cfg, RenderConfig())
+    m.add_keyframe(rgb, depth, X_WC_from_pose(0, 0, 0, X_BC))
+    kf = m._keyframes[0]
+    with torch.no_grad():
+        got = float(m._window_loss(kf))
+        r, d, _ = m.render(kf.X_WC.numpy())
+    valid = np.isfinite(depth) & (depth >= CAM.near) & (depth <= CAM.far)
+    colour = (valid | np.isinf(depth)) if fit_background else valid
+    err = np.abs(r.numpy() - rgb)
+    want = err[colour].mean() + 0.7 * np.abs(d.numpy() - depth)[valid].mean()
+    assert got == pytest.approx(want, rel=1e-5)
+
+
 def _consistent_frames(cam, poses, seed=0):
     """RGB-D frames [(rgb [H,W,3], depth [H,W] m)] of one fixed random splat room, rendered at
     `poses` [4, 4] with the map's own renderer (so all frames agree with one scene)."""

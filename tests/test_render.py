@@ -59,8 +59,43 @@ def test_matches_dense(kind):
 
 def test_matches_dense_other_rules():
     args = scene(n=60, kind="rot", seed=3)
-    kw = {"background": (0.5, 0.5, 0.5), "sigma_extent": 2.0, "eps2d": 0.1, "min_alpha": 0.05, "max_alpha": 0.9}
+    kw = {"background": (0.5, 0.5, 0.5), "sigma_extent": 2.0, "eps2d": 0.1, "min_alpha": 0.05,
+          "max_alpha": 0.9, "min_transmittance": 0.05}
     assert_same(render_gaussians(*args, CAM, X0, **kw), render_dense(*args, CAM, X0, **kw))
+
+
+def test_rows_render_as_the_sliced_inputs_do():
+    """rows=idx renders what the inputs sliced by idx render, with the same gradients on those
+    splats and none on the others."""
+    leaves = [t.clone().requires_grad_(True) for t in scene(n=40, kind="rot", seed=8) if t is not None]
+    means, scales, quats, opac, colors = leaves
+    idx = torch.arange(0, 40, 3)
+    out = render_gaussians(means, scales, quats, opac, colors, CAM, X0, rows=idx)
+    sum(o.sum() for o in out).backward()
+    grads = [t.grad.clone() for t in leaves]
+    sliced = [t.detach()[idx].clone().requires_grad_(True) for t in leaves]
+    ref = render_gaussians(*sliced, CAM, X0)
+    sum(o.sum() for o in ref).backward()
+    assert_same(out, ref, tol=1e-12)
+    rest = torch.ones(40, dtype=torch.bool)
+    rest[idx] = False
+    for g, t in zip(grads, sliced):
+        assert torch.allclose(g[idx], t.grad, rtol=1e-10, atol=1e-12) and g[rest].abs().max() == 0
+
+
+def test_the_early_stop_moves_each_output_by_less_than_min_transmittance():
+    """The pairs behind a stopped pixel hold less than min_transmittance of its weight: rgb
+    (colours and background in [0, 1]) and alpha move by less than that, depth by less than that
+    times the farthest splat's depth; and the stop does cut pairs in this scene."""
+    means, scales, _, opac, colors = scene(n=80, seed=6)
+    opac = 0.5 + 0.5 * opac
+    min_t = 0.02
+    stop = render_gaussians(means, scales, None, opac, colors, CAM, X0, min_transmittance=min_t)
+    full = render_gaussians(means, scales, None, opac, colors, CAM, X0, min_transmittance=0.0)
+    z_max = ((means - X0[:3, 3]) @ X0[:3, 2]).max()
+    for a, b, bound in zip(stop, full, (min_t, min_t * z_max, min_t)):
+        assert (a - b).abs().max() < bound
+    assert ((full[2] - stop[2]) > 1e-3 * min_t).float().mean() > 0.05  # about 1 pixel in 10
 
 
 def test_edge_cases_behind_overlapping_faint():
@@ -208,19 +243,21 @@ def test_gradients_match_dense_and_finite_differences(kind):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, F64])
-def test_compiled_compositing_equals_the_torch_ops(dtype):
+@pytest.mark.parametrize("min_transmittance", [0.0, 0.05])
+def test_compiled_compositing_equals_the_torch_ops(dtype, min_transmittance):
     """The compiled forward and first-order backward (composite_cpu) against the same closed
     form in torch ops (render._composite_torch / _composite_backward_torch), on the pairs of a
-    random scene with overlapping splats and a random output gradient."""
+    random scene with overlapping splats and a random output gradient, with and without pixels
+    that stop early."""
     from drake_riskview import composite_cpu
     from drake_riskview.render import (_composite_backward_torch, _composite_torch, _enumerate_pairs,
                                        _Pairs, splat_features)
 
     means, scales, _, opac, colors = [None if a is None else a.to(dtype) for a in scene(n=60, seed=11)]
     proj = project_gaussians(means, scales, None, CAM, X0.to(dtype), 0.3)
-    rules = (3.0, 1.0 / 255.0, 0.99)
+    rules = (3.0, 1.0 / 255.0, 0.99, min_transmittance)
     sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
-                                    CAM.height, CAM.width, *rules)
+                                    CAM.height, CAM.width, *rules[:3])
     pairs = _Pairs(sid, offsets, CAM.height, CAM.width)
     feats = splat_features(proj, opac[proj.index], colors[proj.index])
     assert sid.shape[0] > 5 * CAM.height * CAM.width  # pixels hold several pairs each
@@ -229,10 +266,10 @@ def test_compiled_compositing_equals_the_torch_ops(dtype):
     # Splat features read through sid, and the same features gathered per pair (fisher.py's case).
     for f, prs in ((feats, pairs), (feats[:, sid].contiguous(), pairs.per_pair())):
         args = (f.numpy(), prs.sid.numpy(), prs.offsets.numpy())
-        sums = composite_cpu.composite_forward(*args, CAM.width, *rules)
+        forward = composite_cpu.composite_forward(*args, CAM.width, *rules)
         want = _composite_torch(f, prs, rules)
-        assert (torch.from_numpy(sums).to(dtype) - want).abs().max() <= tol * want.abs().max()
-        got = composite_cpu.composite_backward(*args, g_out.numpy(), sums, CAM.width, *rules)
+        assert (torch.from_numpy(forward[0]).to(dtype) - want).abs().max() <= tol * want.abs().max()
+        got = composite_cpu.composite_backward(*args, g_out.numpy(), forward, CAM.width, *rules)
         want = _composite_backward_torch(f, prs, rules, g_out)
         assert tuple(got.shape) == tuple(f.shape) and want.abs().max() > 0
         for k in range(want.shape[0]):  # each feature row against its own scale
@@ -250,15 +287,16 @@ def test_compiled_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch
 
     means, scales, _, opac, colors = scene(n=80, seed=5)
     proj = project_gaussians(means, scales, None, CAM, X0, 0.3)
-    rules = (3.0, 1.0 / 255.0, 0.99)
+    rules = (3.0, 1.0 / 255.0, 0.99, 0.05)
     feats = splat_features(proj, opac[proj.index], colors[proj.index]).numpy()
     g_out = torch.randn(5, CAM.height * CAM.width, generator=torch.Generator().manual_seed(1)).numpy()
 
     def everything():
         sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
-                                        CAM.height, CAM.width, *rules)
-        sums = composite_cpu.composite_forward(feats, sid.numpy(), offsets.numpy(), CAM.width, *rules)
-        g = composite_cpu.composite_backward(feats, sid.numpy(), offsets.numpy(), g_out, sums, CAM.width, *rules)
+                                        CAM.height, CAM.width, *rules[:3])
+        sums, gauss = composite_cpu.composite_forward(feats, sid.numpy(), offsets.numpy(), CAM.width, *rules)
+        g = composite_cpu.composite_backward(feats, sid.numpy(), offsets.numpy(), g_out, (sums, gauss),
+                                             CAM.width, *rules)
         return sid.numpy(), sums, g
 
     runs = []
