@@ -8,9 +8,15 @@ threads ran them (parts whose sums are combined are combined in part order).
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 _POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
+_WORKER = threading.local()  # .active is True on the pools' own threads
+
+
+def _mark_worker() -> None:
+    _WORKER.active = True
 
 
 def thread_count(workers: int, n: int) -> int:
@@ -21,14 +27,17 @@ def thread_count(workers: int, n: int) -> int:
 
 def run_threaded(fn, items: list, workers: int = 0) -> None:
     """fn(item) for every item, on up to `thread_count(workers, len(items))` threads of a pool
-    kept per process (a forked child makes its own)."""
+    kept per process (a forked child makes its own). Called from one of those threads (fn itself
+    runs threaded work), the items run there in turn: waiting on the pool from inside it could
+    leave no thread to do the work."""
     t = thread_count(workers, len(items))
-    if t == 1:
+    if t == 1 or getattr(_WORKER, "active", False):
         for item in items:
             fn(item)
         return
     key = (os.getpid(), t)
     pool = _POOLS.get(key)
     if pool is None:
-        pool = _POOLS[key] = ThreadPoolExecutor(max_workers=t, thread_name_prefix="drake_riskview")
+        pool = _POOLS[key] = ThreadPoolExecutor(max_workers=t, thread_name_prefix="drake_riskview",
+                                                initializer=_mark_worker)
     list(pool.map(fn, items))
