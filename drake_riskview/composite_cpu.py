@@ -226,12 +226,6 @@ def composite_forward(
     return out, gauss
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _dl_dw(fs, s, G, p):
-    """∂L/∂w of a pair of splat row s at pixel p: its colour and depth against G [5, P]."""
-    return fs[s, 6] * G[0, p] + fs[s, 7] * G[1, p] + fs[s, 8] * G[2, p] + fs[s, 9] * G[3, p] + G[4, p]
-
-
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _backward_kernel(fs, sid, offsets, G, out, gs, W, rc, xy, min_t, pixels, g):
     """g [n, FEAT_DIM] float64 += ∂L/∂(splat features) over the pairs of the pixels
@@ -241,19 +235,22 @@ def _backward_kernel(fs, sid, offsets, G, out, gs, W, rc, xy, min_t, pixels, g):
     come from the forward's Gaussian values gs [M], so α and T are the forward's, bit for bit."""
     for p in range(pixels[0], pixels[1]):
         u, v = xy[p % W], xy[p // W]
-        total = out[4, p] * G[4, p]
-        for c in range(4):
-            total += out[c, p] * G[c, p]
+        # The pixel's output gradient, read once (∂L/∂w of a pair is its colour and depth
+        # against it; stores into g could alias G, so the loads would otherwise repeat per pair).
+        G0, G1, G2, G3, G4 = G[0, p], G[1, p], G[2, p], G[3, p], G[4, p]
+        total = out[4, p] * G4 + out[0, p] * G0 + out[1, p] * G1 + out[2, p] * G2 + out[3, p] * G3
         T, done = 1.0, 0.0
         for i in range(offsets[p], offsets[p + 1]):
             s = sid[i]
             gauss = gs[i]
             alpha, live = _alpha(fs, s, gauss, rc)
-            f = _dl_dw(fs, s, G, p)
+            f = fs[s, 6] * G0 + fs[s, 7] * G1 + fs[s, 8] * G2 + fs[s, 9] * G3 + G4
             w = alpha * T
             done += w * f
-            for c in range(4):
-                g[s, 6 + c] += w * G[c, p]
+            g[s, 6] += w * G0
+            g[s, 7] += w * G1
+            g[s, 8] += w * G2
+            g[s, 9] += w * G3
             if live:
                 dx, dy = u - fs[s, 0], v - fs[s, 1]
                 g_alpha = T * f - (total - done) / (1.0 - alpha)
