@@ -34,7 +34,7 @@ from drake_riskview import composite_cpu
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RENDER_BACKENDS, RenderConfig, one_of
 from drake_riskview.errors import InputError
-from drake_riskview.render_dense import clamp_to_view, quat_to_rotmat, view_clamp_limits
+from drake_riskview.render_dense import clamp_to_view, depth_order, quat_to_rotmat, view_clamp_limits
 
 _DEFAULTS = RenderConfig()  # keyword defaults: the same as the config's
 
@@ -152,7 +152,7 @@ def project_gaussians(
         cand = torch.arange(means.shape[0], device=means.device) if rows is None else rows
         z = (means.detach()[cand] - X_WC[:3, 3].detach()) @ R_CW[2].detach()  # [K] camera depth
         index = cand[z > camera.near]
-        index = index[torch.argsort(z[z > camera.near])]
+        index = index[depth_order(z[z > camera.near])]
     p_C = (means[index] - X_WC[:3, 3]) @ R_CW.T  # [n, 3]
     s = scales[index]
     if (compiled and quats is None and s.shape[1] == 1 and means.device.type == "cpu"

@@ -15,7 +15,8 @@ same contract, stated here once:
   off-axis get a footprint that covers the whole image.
 * Pair (p, i) contributes iff its Mahalanobis² d ᵀ Σ2D⁻¹ d ≤ k² (k = sigma_extent) and
   α_pi = min(max_alpha, o_i exp(−½ dᵀ Σ2D⁻¹ d)) ≥ min_alpha, with d = pixel − mean2d.
-* Compositing front to back in order of the splat's camera depth z_i:
+* Compositing front to back in order of the splat's camera depth z_i, equal depths in input
+  order (`depth_order`):
   w_pi = α_pi Π_{j before i} (1 − α_pj); rgb = Σ w c + (1 − A) bg; depth = Σ w z (expected
   depth, not normalised by A); alpha A = Σ w.
 * Early stop (as 3DGS and gsplat): a pixel stops once its transmittance has fallen below
@@ -28,6 +29,7 @@ same contract, stated here once:
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from drake_riskview.camera import PinholeCamera
@@ -48,6 +50,19 @@ def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
         ],
         dim=-1,
     ).reshape(-1, 3, 3)
+
+
+def depth_order(z: torch.Tensor) -> torch.Tensor:
+    """[N] long: the order of the camera depths z [N] (metres, all > 0) front to back, equal
+    depths in input order. For float32 a quicksort of unique int64 keys (the depth's bits, which
+    order like the positive floats, then the index): a stable sort at a fifth of its cost."""
+    zn = z.detach().cpu().numpy()
+    if zn.dtype == np.float32:
+        key = (zn.view(np.int32).astype(np.int64) << 32) | np.arange(zn.shape[0], dtype=np.int64)
+        order = np.argsort(key)
+    else:
+        order = np.argsort(zn, kind="stable")
+    return torch.from_numpy(order).to(z.device)
 
 
 def view_clamp_limits(camera: PinholeCamera) -> tuple[float, float, float, float]:
@@ -116,7 +131,7 @@ def render_dense(
     cov2d = cov2d + eps2d * torch.eye(2, dtype=dtype)
     mean2d = torch.stack([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy], -1)
 
-    order = torch.argsort(z)
+    order = depth_order(z)
     mean2d, cov2d, o, c, z = mean2d[order], cov2d[order], o[order], c[order], z[order]
     conic = torch.linalg.inv(cov2d)  # [N, 2, 2]
 

@@ -4,6 +4,7 @@ differences for gradients (splat tensors and camera pose)."""
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -62,6 +63,19 @@ def test_matches_dense_other_rules():
     kw = {"background": (0.5, 0.5, 0.5), "sigma_extent": 2.0, "eps2d": 0.1, "min_alpha": 0.05,
           "max_alpha": 0.9, "min_transmittance": 0.05}
     assert_same(render_gaussians(*args, CAM, X0, **kw), render_dense(*args, CAM, X0, **kw))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_depth_order_is_a_stable_sort(dtype):
+    """Front to back, equal depths in input order, as a stable sort gives (with many ties)."""
+    from drake_riskview.render_dense import depth_order
+
+    g = torch.Generator().manual_seed(2)
+    z = (0.1 + torch.randint(0, 50, (3000,), generator=g) * 0.25 + torch.rand(3000, generator=g)
+         * (torch.rand(3000, generator=g) < 0.5)).to(dtype)
+    assert len(torch.unique(z)) < 2000  # ties
+    for zs in (z, z[::2]):  # contiguous and strided
+        assert torch.equal(depth_order(zs), torch.from_numpy(np.argsort(zs.numpy(), kind="stable")))
 
 
 def test_rows_render_as_the_sliced_inputs_do():
