@@ -359,8 +359,11 @@ class LoopConfig:
     explore_visited_radius: float = 0.6
     # Metres: a frontier is a safe cell this close to never-observed space. The safe set keeps
     # robot.radius + risk.grid_spacing/√2 (0.32 m at the defaults) from it, so this must exceed
-    # that margin; the default adds about a cell and a half.
-    frontier_reach: float = 0.5
+    # that margin. The default covers the camera's blind floor: the forward camera (0.6 m up,
+    # 60° vertical field of view) leaves the floor within about 1 m of the robot unseen at the
+    # low body layers, so a look-around from a cell closer to an unknown patch (one just past a
+    # door) never observes it, and the patch cuts the footprint-aware safe set at the door.
+    frontier_reach: float = 1.2
     # Seconds of wall-clock time before the run ends as budget_exhausted; 0 = no limit. The only
     # wall-clock read that affects a run: it may end it, but no decision of the loop (plans,
     # views, captures, map updates) reads the clock, so the same inputs give the same path.

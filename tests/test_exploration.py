@@ -164,6 +164,9 @@ def test_no_frontier_without_unknown_space_or_when_walls_face_the_robot():
 # ---- the supervisor on synthetic snapshots ----------------------------------------------------
 GRID = GridSpec((0.0, 0.0), 0.25, (41, 13))  # 10 x 3 m
 WALL_X = 5.0  # metres: a wall across the corridor with a gap at y >= 2 m
+# Metres: loop.frontier_reach in these runs, less than the wall's 0.6 m thickness, so the cells
+# before the wall are not frontiers of the never-observed space behind it.
+REACH = 0.5
 
 
 def _corridor(seen_to: float, *, gap: bool = True, captures: int = 1) -> RiskSnapshot:
@@ -217,7 +220,7 @@ def _drive(reference, reveal, loop, planning=None, steps=80, goal_calls=None):
 def test_supervisor_explores_frontiers_until_a_hidden_goal_is_observed():
     reference = [[0.5, 0.5], [9.0, 0.5]]
     # Each stop reveals 2 m ahead of the robot (never behind the wall except through the gap).
-    s, pose = _drive(reference, lambda x, c: _corridor(x + 2.0, captures=c), LoopConfig(seed_views=2))
+    s, pose = _drive(reference, lambda x, c: _corridor(x + 2.0, captures=c), LoopConfig(frontier_reach=REACH, seed_views=2))
     assert s.phase == SupervisorPhase.GOAL_REACHED, s.events
     # Each stop approaches the goal as far as the safe set reaches, then looks around there.
     assert s.explorations >= 2 and sum("approach the goal" in e for _, e in s.events) == 4
@@ -228,7 +231,7 @@ def test_supervisor_stops_with_no_reachable_frontier_when_the_goal_is_enclosed()
     reference = [[0.5, 0.5], [9.0, 0.5]]
     # The wall has no gap and everything this side of it is observed: nothing left to explore.
     s, _ = _drive(reference, lambda x, c: _corridor(WALL_X, gap=False, captures=c),
-                  LoopConfig(seed_views=2))
+                  LoopConfig(frontier_reach=REACH, seed_views=2))
     assert s.phase == SupervisorPhase.UNREACHABLE and "no reachable frontier" in s.reason, s.reason
     assert "waypoint 1 [9.0, 0.5]" in s.reason
 
@@ -239,14 +242,14 @@ def test_supervisor_reads_the_snapshots_safe_threshold_not_raw_gamma():
     # the wall cells (alpha 0.05) are mapped, not unknown, whatever planning.gamma says. Read
     # raw, gamma = 0.01 would make them unknown and every cell before the wall a frontier.
     s, _ = _drive(reference, lambda x, c: _corridor(WALL_X, gap=False, captures=c),
-                  LoopConfig(seed_views=2), PlanningConfig(gamma=0.01))
+                  LoopConfig(frontier_reach=REACH, seed_views=2), PlanningConfig(gamma=0.01))
     assert s.phase == SupervisorPhase.UNREACHABLE and "no reachable frontier" in s.reason, s.reason
     assert not any("frontier move" in e for _, e in s.events), s.events
 
 
 def test_supervisor_names_the_exploration_budget_when_it_runs_out():
     reference = [[0.5, 0.5], [9.0, 0.5]]
-    loop = LoopConfig(seed_views=2, max_explorations=1)
+    loop = LoopConfig(frontier_reach=REACH, seed_views=2, max_explorations=1)
     s, _ = _drive(reference, lambda x, c: _corridor(x + 2.0, captures=c), loop)
     assert s.phase == SupervisorPhase.UNREACHABLE and "loop.max_explorations=1" in s.reason
 
@@ -257,7 +260,7 @@ def test_delta_grows_over_the_first_retries_then_stays_until_the_frontiers_run_o
     calls = []
     # Nothing beyond x = 2.5 m is ever revealed: the robot works along the frontier column, each
     # move farther from the goal (no progress), until every frontier cell has been visited.
-    s, _ = _drive(reference, lambda x, c: _corridor(2.5, captures=c), LoopConfig(seed_views=2),
+    s, _ = _drive(reference, lambda x, c: _corridor(2.5, captures=c), LoopConfig(frontier_reach=REACH, seed_views=2),
                   planning, goal_calls=calls)
     assert s.phase == SupervisorPhase.UNREACHABLE and "no reachable frontier" in s.reason, s.reason
     g, r0, m0 = planning.proxy_radius_growth, planning.proxy_radius, planning.region_margin
@@ -327,7 +330,7 @@ def _drive_real_planner(sc, risk: RiskSnapshot, reference, steps: int):
         s = supervisor_step(s, time_s=0.0, reference=reference, pose=pose, risk=risk,
                             progress=Progress(done_plan_id=s.plan.plan_id if s.plan else 0,
                                               captures_requested=captures),
-                            plan_fn=plan_fn, loop=LoopConfig(seed_views=2), planning=sc.planning)
+                            plan_fn=plan_fn, loop=LoopConfig(frontier_reach=REACH, seed_views=2), planning=sc.planning)
         if s.phase != SupervisorPhase.RUNNING:
             break
         if s.plan.kind == PlanKind.PATH:

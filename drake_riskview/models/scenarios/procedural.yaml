@@ -30,8 +30,3 @@ nbv:
 loop:
   seed_views: 4
   explore_views: 4
-  # Frontiers up to 1.2 m from never-observed space: the forward camera (0.6 m up, 60° vertical
-  # field of view) leaves the floor within about 1 m of the robot unseen at the low body layers,
-  # so a look-around from a cell 0.5 m from an unknown patch (one just past a door) never
-  # observes it, and the patch cuts the footprint-aware safe set at the door.
-  frontier_reach: 1.2
