@@ -571,8 +571,7 @@ def render_map(gmap, camera: PinholeCamera, X_WC, cfg: RenderConfig | None = Non
         return RenderOutput(*render_gaussians_gsplat(*args, background=background, eps2d=cfg.eps2d))
     return RenderOutput(
         *render_gaussians(
-            *args, background=background, sigma_extent=cfg.sigma_extent, eps2d=cfg.eps2d,
-            min_alpha=cfg.min_alpha, max_alpha=cfg.max_alpha,
+            *args, background=background, eps2d=cfg.eps2d, **compositing_rules(cfg),
         )
     )
 

@@ -97,6 +97,23 @@ def test_rows_render_as_the_sliced_inputs_do():
         assert torch.allclose(g[idx], t.grad, rtol=1e-10, atol=1e-12) and g[rest].abs().max() == 0
 
 
+def test_render_map_composites_with_every_rule_of_its_config():
+    """render_map passes all of its RenderConfig's compositing rules (the early stop included)."""
+    from drake_riskview.config import RenderConfig
+    from drake_riskview.render import render_map
+    from drake_riskview.splats import GaussianMap
+
+    means, scales, _, opac, colors = scene(n=80, seed=6)
+    gmap = GaussianMap.from_activated(means, scales, 0.5 + 0.49 * opac, colors)
+    cfg = RenderConfig(backend="torch", min_transmittance=0.2, min_alpha=0.02, max_alpha=0.9,
+                       sigma_extent=2.5)
+    got = render_map(gmap, CAM, X0, cfg)
+    want = render_gaussians(gmap.means, gmap.scales(), None, gmap.opacities(), gmap.colors(), CAM, X0,
+                            background=cfg.background, eps2d=cfg.eps2d, min_transmittance=0.2,
+                            min_alpha=0.02, max_alpha=0.9, sigma_extent=2.5)
+    assert_same(got, want, tol=0.0)
+
+
 def test_the_early_stop_moves_each_output_by_less_than_min_transmittance():
     """The pairs behind a stopped pixel hold less than min_transmittance of its weight: rgb
     (colours and background in [0, 1]) and alpha move by less than that, depth by less than that
