@@ -306,7 +306,7 @@ def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, pixels, Hd):
         u, v = xy[p % W], xy[p // W]
         T, first, last = 1.0, offsets[p], offsets[p + 1]
         total[:] = 0.0
-        for i in range(first, offsets[p + 1]):
+        for i in range(first, last):
             alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, rc)
             j = i - first
             keep[j, 0], keep[j, 1], keep[j, 2] = alpha, gauss, dx

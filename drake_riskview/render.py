@@ -151,8 +151,8 @@ def project_gaussians(
     with torch.no_grad():
         cand = torch.arange(means.shape[0], device=means.device) if rows is None else rows
         z = (means.detach()[cand] - X_WC[:3, 3].detach()) @ R_CW[2].detach()  # [K] camera depth
-        index = cand[z > camera.near]
-        index = index[depth_order(z[z > camera.near])]
+        front = z > camera.near
+        index = cand[front][depth_order(z[front])]
     p_C = (means[index] - X_WC[:3, 3]) @ R_CW.T  # [n, 3]
     s = scales[index]
     if (compiled and quats is None and s.shape[1] == 1 and means.device.type == "cpu"
