@@ -6,14 +6,17 @@ front to back, w = α T, and a pixel stops once T has fallen below min_transmitt
 pairs add nothing). These kernels compute the same numbers as the torch ops in
 `render.py`, fused into one pass per pixel (no per-pair temporaries), with float64 accumulators:
 
-- `enumerate_pairs`: the candidate pairs of every splat's ellipse as a counting sort by pixel
-  (stable: the depth order survives inside each pixel);
-- `composite_forward`: Σ w c, Σ w z, Σ w per pixel, reading each pair's splat features through
-  its splat row (no per-pair copy), and each composited pair's Gaussian value for the backward;
-- `composite_backward`: the first-order gradient of a loss w.r.t. the splat features, summed
-  over each splat's pairs, in one pass per pixel (the 3DGS backward: ∂L/∂α from the weights
-  after each pair, recovered from the pixel's total, which the forward's sums give; α from the
-  forward's Gaussian values, so the exp is not evaluated twice).
+- `enumerate_row_pairs`: the candidate pairs of every splat's ellipse as `RowPairs`, each
+  ellipse row's column interval sorted by image row with a counting sort (stable: the depth
+  order survives inside each row, so inside each pixel); `pixel_pairs` groups them by pixel for
+  the torch ops and the Fisher kernel;
+- `composite_forward`: Σ w c, Σ w z, Σ w per pixel, walking each image row's intervals in depth
+  order with the pixels' state in row buffers (a splat's features are read once per row it
+  covers, no per-pair copy), and each composited pair's Gaussian value for the backward;
+- `composite_backward`: the first-order gradient of a loss w.r.t. the splat features, walked
+  as the forward walks (the 3DGS backward: ∂L/∂α from the weights after each pair, recovered
+  from the pixel's total, which the forward's sums give; α from the forward's Gaussian values,
+  so the exp is not evaluated twice), summed over each interval before it is added.
 - `fisher_pairs`: the Fisher diagonal's per-pair chain rule (fisher.py), in one pass;
 - `project_isotropic` / `project_isotropic_backward`: `render.project_gaussians`' EWA projection
   of isotropic splats and its first-order backward.
@@ -24,6 +27,7 @@ Only first-order: a backward that must itself be differentiated (create_graph) u
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -56,56 +60,15 @@ def _ellipse_kernel(mean2d, cov_yy, conic, opac, H, ext2, min_alpha, slack, r2, 
         rows[s, 0], rows[s, 1] = int(v0), int(v1)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _count_pairs(mean2d, conic, r2, rows, row_start, W, slack, part, counts, spans):
-    """Counting pass over the ellipse rows (`_ellipse_kernel`) of the set part = (b, n), the rows
-    ≡ b mod n: each row's exact column interval, widened by slack, goes to spans[row_start[s] +
-    v − v0] = (u0, u1) (empty when u1 < u0), and counts[pix] += 1 for each of its pixels."""
-    b, n = part[0], part[1]
-    for s in range(mean2d.shape[0]):
-        v0, v1 = rows[s, 0], rows[s, 1]
-        if v1 < v0:
-            continue
-        A, B, C = float(conic[s, 0]), float(conic[s, 1]), float(conic[s, 2])
-        mx, my = float(mean2d[s, 0]), float(mean2d[s, 1])
-        inv_a = 1.0 / A
-        b_a, width = B * inv_a, C - B * B * inv_a  # the centre's shift and the width per row
-        for vi in range(v0 + (b - v0) % n, v1 + 1, n):
-            dy, k = vi - my, row_start[s] + vi - v0
-            disc = (r2[s] - width * dy * dy) * inv_a
-            spans[k, 0], spans[k, 1] = 1, 0
-            if disc < 0.0:
-                continue
-            half, centre = math.sqrt(disc) + slack, mx - b_a * dy
-            u0, u1 = max(math.ceil(centre - half), 0.0), min(math.floor(centre + half), W - 1.0)
-            spans[k, 0], spans[k, 1] = int(u0), int(u1)
-            for ui in range(int(u0), int(u1) + 1):
-                counts[vi * W + ui] += 1
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _fill_pairs(rows, row_start, spans, W, part, cursor, sid):
-    """Filling pass over the rows of the set part (`_count_pairs`' spans), in splat order:
-    sid[cursor[pix]++] = splat."""
-    b, n = part[0], part[1]
-    for s in range(rows.shape[0]):
-        v0, v1 = rows[s, 0], rows[s, 1]
-        for vi in range(v0 + (b - v0) % n, v1 + 1, n):
-            k = row_start[s] + vi - v0
-            for ui in range(spans[k, 0], spans[k, 1] + 1):
-                p = vi * W + ui
-                sid[cursor[p]] = s
-                cursor[p] += 1
-
-
 # Parts each compiled pass is split into, run on threads (threads.py). Fixed, so the results
 # never depend on the machine: the backward passes sum per part, in order.
 PIXEL_BANDS = 4
 
 
 def _row_sets() -> list[np.ndarray]:
-    """(b, PIXEL_BANDS) for each part b of the pair enumeration: the rows ≡ b mod PIXEL_BANDS
-    (interleaved rows: neighbouring rows hold about as many pairs, so the parts balance)."""
+    """(b, PIXEL_BANDS) for each part b of the passes over image rows: the rows ≡ b mod
+    PIXEL_BANDS (interleaved rows: neighbouring rows hold about as many pairs, so the parts
+    balance)."""
     return [np.array([b, PIXEL_BANDS], np.int64) for b in range(PIXEL_BANDS)]
 
 
@@ -117,25 +80,96 @@ def _pixel_bands(offsets: np.ndarray) -> list[np.ndarray]:
     return [cuts[b : b + 2].astype(np.int64) for b in range(PIXEL_BANDS)]
 
 
-def _band_sums(kernel, args: tuple, offsets: np.ndarray, shape: tuple) -> np.ndarray:
-    """Σ over the pixel bands of kernel(*args, band, acc): each band accumulates into its own
-    float64 array of `shape` (no two threads write one), added in band order."""
-    bands = _pixel_bands(offsets)
-    acc = np.zeros((len(bands),) + tuple(shape), np.float64)
-    run_threaded(lambda b: kernel(*args, bands[b], acc[b]), list(range(len(bands))))
+def _part_sums(kernel, args: tuple, parts: list[np.ndarray], shape: tuple) -> np.ndarray:
+    """Σ over the parts of kernel(*args, part, acc): each part accumulates into its own float64
+    array of `shape` (no two threads write one), added in part order."""
+    acc = np.zeros((len(parts),) + tuple(shape), np.float64)
+    run_threaded(lambda b: kernel(*args, parts[b], acc[b]), list(range(len(parts))))
     return acc.sum(axis=0)
 
 
-def enumerate_pairs(
+class RowPairs(NamedTuple):
+    """Candidate pairs by image row, the layout the compositing kernels walk. Entry j of image
+    row v (rows[v] <= j < rows[v + 1]; a row's entries in depth order) pairs the feature column
+    col[j] with the pixels span[j, 0]..span[j, 1] of row v (none when span[j, 1] < span[j, 0]);
+    those pairs are pair_start[j] + u − span[j, 0] in the per-pair arrays. So each pixel's pairs
+    are in depth order, and a splat's features are read once per row it covers."""
+
+    rows: np.ndarray  # [H + 1] int64
+    col: np.ndarray  # [J] int64
+    span: np.ndarray  # [J, 2] int64, pixel columns (u0, u1)
+    pair_start: np.ndarray  # [J + 1] int64; pair_start[J] = M, the number of pairs
+    W: int
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.pair_start[-1])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _splat_spans(mean2d, conic, r2, rows, row_start, W, slack, splats, spans):
+    """For the splats [splats[0], splats[1]) and each of their ellipse rows v (`_ellipse_kernel`):
+    spans[row_start[s] + v − v0] = the row's exact column interval widened by slack (u1 < u0:
+    the row misses the ellipse)."""
+    for s in range(splats[0], splats[1]):
+        v0, v1 = rows[s, 0], rows[s, 1]
+        if v1 < v0:
+            continue
+        A, B, C = conic[s, 0], conic[s, 1], conic[s, 2]
+        mx, my = mean2d[s, 0], mean2d[s, 1]
+        inv_a = 1.0 / A
+        b_a, width = B * inv_a, C - B * B * inv_a  # the centre's shift and the width per row
+        for vi in range(v0, v1 + 1):
+            dy, k = vi - my, row_start[s] + vi - v0
+            disc = (r2[s] - width * dy * dy) * inv_a
+            spans[k, 0], spans[k, 1] = 1, 0
+            if disc < 0.0:
+                continue
+            half, centre = math.sqrt(disc) + slack, mx - b_a * dy
+            spans[k, 0] = int(max(math.ceil(centre - half), 0.0))
+            spans[k, 1] = int(min(math.floor(centre + half), W - 1.0))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sort_by_row(rows, row_start, spans, H, first, col, span, pair_start):
+    """Counting sort of the splats' ellipse rows by image row, splat (= depth) order kept inside
+    each: first [H + 1] the rows' first entries, col/span/pair_start the `RowPairs` entries."""
+    counts = np.zeros(H + 1, np.int64)
+    for s in range(rows.shape[0]):
+        if rows[s, 1] >= rows[s, 0]:
+            counts[rows[s, 0]] += 1
+            counts[rows[s, 1] + 1] -= 1
+    live = 0
+    for v in range(H):
+        live += counts[v]
+        first[v + 1] = first[v] + live
+    cursor = first[:H].copy()
+    for s in range(rows.shape[0]):
+        for vi in range(rows[s, 0], rows[s, 1] + 1):
+            j, k = cursor[vi], row_start[s] + vi - rows[s, 0]
+            col[j], span[j, 0], span[j, 1] = s, spans[k, 0], spans[k, 1]
+            cursor[vi] += 1
+    pair_start[0] = 0
+    for j in range(col.shape[0]):
+        pair_start[j + 1] = pair_start[j] + max(span[j, 1] - span[j, 0] + 1, 0)
+
+
+def _splat_parts(n: int) -> list[np.ndarray]:
+    """[s0, s1) splat ranges, one per part."""
+    cuts = np.linspace(0, n, PIXEL_BANDS + 1).astype(np.int64)
+    return [cuts[b : b + 2] for b in range(PIXEL_BANDS)]
+
+
+def enumerate_row_pairs(
     mean2d: np.ndarray,  # [n, 2] pixels (u, v), in depth order
     cov_yy: np.ndarray,  # [n] pixels², Σ2D's yy entry
     conic: np.ndarray,  # [n, 3] (A, B, C) of Σ2D⁻¹
     opac: np.ndarray,  # [n] opacity
     H: int, W: int, sigma_extent: float, min_alpha: float, slack: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(offsets [H·W + 1], sid [M]) int64: the pairs of pixel p are sid[offsets[p]:offsets[p+1]],
-    in splat (= depth) order: a superset of the rule-passing pairs (the exact column interval
-    of each ellipse row, plus `slack`). A counting sort by pixel, each set of rows on a thread."""
+) -> RowPairs:
+    """The candidate pairs as `RowPairs` (col = the splat row): a superset of the rule-passing
+    pairs (the exact column interval of each ellipse row, plus `slack`), in depth order in each
+    image row. The spans are computed on threads, per set of splats."""
     mean2d, conic = np.ascontiguousarray(mean2d), np.ascontiguousarray(conic)
     n = mean2d.shape[0]
     r2, rows = np.zeros(n), np.empty((n, 2), np.int64)
@@ -143,17 +177,58 @@ def enumerate_pairs(
                     float(sigma_extent) ** 2, float(min_alpha), float(slack), r2, rows)
     row_start = np.zeros(n + 1, np.int64)
     np.cumsum(np.maximum(rows[:, 1] - rows[:, 0] + 1, 0), out=row_start[1:])
-    spans = np.empty((row_start[n], 2), np.int32)
-    P = int(H) * int(W)
-    counts, parts = np.zeros(P, np.int64), _row_sets()
-    run_threaded(lambda part: _count_pairs(mean2d, conic, r2, rows, row_start, int(W), float(slack),
-                                           part, counts, spans), parts)
-    offsets = np.zeros(P + 1, np.int64)
+    J = int(row_start[n])
+    spans = np.empty((J, 2), np.int64)
+    run_threaded(lambda splats: _splat_spans(mean2d, conic, r2, rows, row_start, int(W), float(slack),
+                                             splats, spans), _splat_parts(n))
+    first, col = np.zeros(int(H) + 1, np.int64), np.empty(J, np.int64)
+    span, pair_start = np.empty((J, 2), np.int64), np.empty(J + 1, np.int64)
+    _sort_by_row(rows, row_start, spans, int(H), first, col, span, pair_start)
+    return RowPairs(first, col, span, pair_start, int(W))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _count_pixels(first, span, W, part, counts):
+    """counts[pix] = the pairs of each pixel of the image rows ≡ part[0] mod part[1]."""
+    for vi in range(part[0], first.shape[0] - 1, part[1]):
+        for j in range(first[vi], first[vi + 1]):
+            for ui in range(span[j, 0], span[j, 1] + 1):
+                counts[vi * W + ui] += 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _fill_pixels(first, col, span, W, offsets, part, sid):
+    """sid[offsets[pix] + k] = the column of pixel pix's k-th pair (the rows of `part`)."""
+    cursor = np.empty(W, np.int64)
+    for vi in range(part[0], first.shape[0] - 1, part[1]):
+        cursor[:] = offsets[vi * W : (vi + 1) * W]
+        for j in range(first[vi], first[vi + 1]):
+            for ui in range(span[j, 0], span[j, 1] + 1):
+                sid[cursor[ui]] = col[j]
+                cursor[ui] += 1
+
+
+def pixel_pairs(rp: RowPairs) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets [H·W + 1], sid [M]) int64: the same pairs grouped by pixel, pixel p's are
+    sid[offsets[p]:offsets[p+1]] in depth order (what the torch ops and the Fisher kernel read)."""
+    H, W = rp.rows.shape[0] - 1, rp.W
+    counts, parts = np.zeros(H * W, np.int64), _row_sets()
+    run_threaded(lambda part: _count_pixels(rp.rows, rp.span, W, part, counts), parts)
+    offsets = np.zeros(H * W + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
-    sid = np.empty(offsets[P], np.int64)
-    cursor = offsets[:P].copy()
-    run_threaded(lambda part: _fill_pairs(rows, row_start, spans, int(W), part, cursor, sid), parts)
+    sid = np.empty(offsets[-1], np.int64)
+    run_threaded(lambda part: _fill_pixels(rp.rows, rp.col, rp.span, W, offsets, part, sid), parts)
     return offsets, sid
+
+
+def per_pair_rows(offsets: np.ndarray, W: int) -> RowPairs:
+    """Pixel-grouped pairs (offsets [H·W + 1]) as `RowPairs` whose feature columns are the pairs
+    themselves (features gathered per pair, in pixel order): one entry, one pixel, per pair."""
+    M, P = int(offsets[-1]), offsets.shape[0] - 1
+    u = np.repeat(np.arange(P, dtype=np.int64), np.diff(offsets)) % int(W)
+    arange = np.arange(M + 1, dtype=np.int64)
+    return RowPairs(np.ascontiguousarray(offsets[:: int(W)]), arange[:M], np.stack([u, u], 1), arange,
+                    int(W))
 
 
 def _pair_constants(fs: np.ndarray, W: int, P: int, sigma_extent: float, min_alpha: float,
@@ -166,122 +241,162 @@ def _pair_constants(fs: np.ndarray, W: int, P: int, sigma_extent: float, min_alp
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _pair(fs, s, u, v, rc):
-    """(α, g, dx, dy, live) of splat row s at pixel (u, v) (`_pair_constants`' coordinates); α = 0
-    when the pair fails a rule. In the features' precision, the torch ops' order of operations."""
-    dx, dy = u - fs[s, 0], v - fs[s, 1]
-    cross = fs[s, 3] * dx * dy
-    maha = fs[s, 2] * dx * dx + (cross + cross) + fs[s, 4] * dy * dy
+def _pair_at(dx, dy, A, B, C, o, rc):
+    """(α, g, live) of a pair at pixel offset (dx, dy) from a splat of conic (A, B, C) and opacity
+    o; α = 0 when the pair fails a rule. In the features' precision (`_pair_constants`), the
+    torch ops' order of operations."""
+    cross = B * dx * dy
+    maha = A * dx * dx + (cross + cross) + C * dy * dy
     g = math.exp(-(rc[0] * maha))
-    raw = fs[s, 5] * g
+    raw = o * g
     alpha = min(raw, rc[3])
     if maha > rc[1] or alpha < rc[2]:
-        return 0.0, g, dx, dy, False
-    return alpha, g, dx, dy, raw <= rc[3]
+        return 0.0, g, False
+    return alpha, g, raw <= rc[3]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _alpha(fs, s, gauss, rc):
-    """(α, live) of a pair of splat row s from its rule-checked Gaussian value (0: it fails)."""
-    raw = fs[s, 5] * gauss
+def _pair(fs, s, u, v, rc):
+    """(α, g, dx, dy, live) of splat row s at pixel (u, v) (`_pair_at`)."""
+    dx, dy = u - fs[s, 0], v - fs[s, 1]
+    alpha, g, live = _pair_at(dx, dy, fs[s, 2], fs[s, 3], fs[s, 4], fs[s, 5], rc)
+    return alpha, g, dx, dy, live
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _alpha(o, gauss, rc):
+    """(α, live) of a pair of a splat of opacity o from its rule-checked Gaussian value (0: it
+    fails)."""
+    raw = o * gauss
     return min(raw, rc[3]), gauss > 0.0 and raw <= rc[3]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _forward_kernel(fs, sid, offsets, W, rc, xy, min_t, pixels, out, gs):
-    """`composite_forward` over the pixels [pixels[0], pixels[1])."""
-    for p in range(pixels[0], pixels[1]):
-        u, v = xy[p % W], xy[p // W]
-        T, c0, c1, c2, z, acc = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        for i in range(offsets[p], offsets[p + 1]):
-            s = sid[i]
-            alpha, gauss = _pair(fs, s, u, v, rc)[:2]
-            gs[i] = gauss if alpha > 0.0 else 0.0
-            w = alpha * T
-            c0 += w * fs[s, 6]
-            c1 += w * fs[s, 7]
-            c2 += w * fs[s, 8]
-            z += w * fs[s, 9]
-            acc += w
-            T *= 1.0 - alpha
-            if T < min_t:
-                break
-        out[0, p], out[1, p], out[2, p], out[3, p], out[4, p] = c0, c1, c2, z, acc
+def _forward_kernel(fs, first, col, span, pair_start, W, rc, xy, min_t, part, out, gs):
+    """`composite_forward` over the image rows ≡ part[0] mod part[1]. A row's entries are walked
+    in depth order and each pixel's state (T, Σ w c, Σ w z, Σ w) is kept in row buffers, so every
+    pixel composites its pairs in the same order and with the same operations as a pass per
+    pixel would; a stopped pixel (T < min_t) skips the later ones."""
+    T, c0, c1, c2, z, acc = np.empty(W), np.empty(W), np.empty(W), np.empty(W), np.empty(W), np.empty(W)
+    for vi in range(part[0], first.shape[0] - 1, part[1]):
+        v = xy[vi]
+        T[:], c0[:], c1[:], c2[:], z[:], acc[:] = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for j in range(first[vi], first[vi + 1]):
+            s, u0 = col[j], span[j, 0]
+            mx, dy, A, B, C, o = fs[s, 0], v - fs[s, 1], fs[s, 2], fs[s, 3], fs[s, 4], fs[s, 5]
+            r, gr, b, d = fs[s, 6], fs[s, 7], fs[s, 8], fs[s, 9]
+            base = pair_start[j] - u0
+            for ui in range(u0, span[j, 1] + 1):
+                t = T[ui]
+                if t < min_t:
+                    continue
+                alpha, gauss = _pair_at(xy[ui] - mx, dy, A, B, C, o, rc)[:2]
+                gs[base + ui] = gauss if alpha > 0.0 else 0.0
+                w = alpha * t
+                c0[ui] += w * r
+                c1[ui] += w * gr
+                c2[ui] += w * b
+                z[ui] += w * d
+                acc[ui] += w
+                T[ui] = t * (1.0 - alpha)
+        p = vi * W
+        out[0, p : p + W], out[1, p : p + W], out[2, p : p + W] = c0, c1, c2
+        out[3, p : p + W], out[4, p : p + W] = z, acc
 
 
 def composite_forward(
-    feats: np.ndarray,  # [FEAT_DIM, n] features of each splat row
-    sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
-    offsets: np.ndarray,  # [P + 1] int64, pixel p's pairs are offsets[p]:offsets[p+1]
-    W: int, sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
+    feats: np.ndarray,  # [FEAT_DIM, n] features of each column RowPairs.col names
+    pairs: RowPairs,  # the candidate pairs (`enumerate_row_pairs` / `per_pair_rows`)
+    sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(sums [5, P] float64, gauss [M] the dtype of feats): per pixel Σ w c (3 rows), Σ w z
     (metres), Σ w (the caller casts them to its dtype); per pair exp(−½ dᵀΣ⁻¹d), 0 where the pair
     fails a rule, unset after its pixel stops. `composite_backward` takes both."""
-    fs, P = np.ascontiguousarray(feats.T), offsets.shape[0] - 1
-    out, gauss = np.empty((5, P), np.float64), np.empty(sid.shape[0], fs.dtype)
-    args = (fs, sid, offsets, int(W), *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha),
+    fs, W = np.ascontiguousarray(feats.T), pairs.W
+    P = (pairs.rows.shape[0] - 1) * W
+    out, gauss = np.empty((5, P), np.float64), np.empty(pairs.num_pairs, fs.dtype)
+    args = (fs, *pairs[:4], W, *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha),
             float(min_transmittance))
-    run_threaded(lambda pixels: _forward_kernel(*args, pixels, out, gauss), _pixel_bands(offsets))
+    run_threaded(lambda part: _forward_kernel(*args, part, out, gauss), _row_sets())
     return out, gauss
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _backward_kernel(fs, sid, offsets, G, out, gs, W, rc, xy, min_t, pixels, g):
-    """g [n, FEAT_DIM] float64 += ∂L/∂(splat features) over the pairs of the pixels
-    [pixels[0], pixels[1]), in one front-to-back pass per pixel. ∂L/∂α of a pair needs the sum of
-    w ∂L/∂w over the later pairs: the pixel's total Σ w ∂L/∂w = Σ_c out_c G_c (the forward's
-    sums against the output gradient) minus the running sum over the pairs so far. α and live
-    come from the forward's Gaussian values gs [M], so α and T are the forward's, bit for bit."""
-    for p in range(pixels[0], pixels[1]):
-        u, v = xy[p % W], xy[p // W]
-        # The pixel's output gradient, read once (∂L/∂w of a pair is its colour and depth
-        # against it; stores into g could alias G, so the loads would otherwise repeat per pair).
-        G0, G1, G2, G3, G4 = G[0, p], G[1, p], G[2, p], G[3, p], G[4, p]
-        total = out[4, p] * G4 + out[0, p] * G0 + out[1, p] * G1 + out[2, p] * G2 + out[3, p] * G3
-        T, done = 1.0, 0.0
-        for i in range(offsets[p], offsets[p + 1]):
-            s = sid[i]
-            gauss = gs[i]
-            alpha, live = _alpha(fs, s, gauss, rc)
-            f = fs[s, 6] * G0 + fs[s, 7] * G1 + fs[s, 8] * G2 + fs[s, 9] * G3 + G4
-            w = alpha * T
-            done += w * f
-            g[s, 6] += w * G0
-            g[s, 7] += w * G1
-            g[s, 8] += w * G2
-            g[s, 9] += w * G3
-            if live:
-                dx, dy = u - fs[s, 0], v - fs[s, 1]
-                g_alpha = T * f - (total - done) / (1.0 - alpha)
-                g_maha = -0.5 * g_alpha * alpha
-                g[s, 0] -= 2.0 * g_maha * (fs[s, 2] * dx + fs[s, 3] * dy)
-                g[s, 1] -= 2.0 * g_maha * (fs[s, 3] * dx + fs[s, 4] * dy)
-                g[s, 2] += g_maha * dx * dx
-                g[s, 3] += 2.0 * g_maha * dx * dy
-                g[s, 4] += g_maha * dy * dy
-                g[s, 5] += g_alpha * gauss
-            T *= 1.0 - alpha
-            if T < min_t:
-                break
+def _backward_kernel(fs, first, col, span, pair_start, G, out, gs, W, rc, xy, min_t, part, g):
+    """g [n, FEAT_DIM] float64 += ∂L/∂(features) over the pairs of the image rows ≡ part[0] mod
+    part[1], walked as the forward walks them. ∂L/∂α of a pair needs the sum of w ∂L/∂w over the
+    later pairs: the pixel's total Σ w ∂L/∂w = Σ_c out_c G_c (the forward's sums against the
+    output gradient) minus the running sum over the pairs so far. α and live come from the
+    forward's Gaussian values gs [M], so α and T are the forward's, bit for bit. An entry's
+    gradient is summed over its pixels before it is added to its column's row of g."""
+    T, done, total = np.empty(W), np.empty(W), np.empty(W)  # per pixel of the row
+    for vi in range(part[0], first.shape[0] - 1, part[1]):
+        v, row = xy[vi], vi * W
+        for ui in range(W):
+            p = row + ui
+            T[ui], done[ui] = 1.0, 0.0
+            total[ui] = out[4, p] * G[4, p] + out[0, p] * G[0, p] + out[1, p] * G[1, p] + out[2, p] * G[2, p] + out[3, p] * G[3, p]
+        for j in range(first[vi], first[vi + 1]):
+            s, u0 = col[j], span[j, 0]
+            mx, dy, A, B, C, o = fs[s, 0], v - fs[s, 1], fs[s, 2], fs[s, 3], fs[s, 4], fs[s, 5]
+            r, gr, b, d = fs[s, 6], fs[s, 7], fs[s, 8], fs[s, 9]
+            base = pair_start[j] - u0
+            a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = 0.0
+            for ui in range(u0, span[j, 1] + 1):
+                t = T[ui]
+                if t < min_t:
+                    continue
+                p = row + ui
+                gauss = gs[base + ui]
+                alpha, live = _alpha(o, gauss, rc)
+                G0, G1, G2, G3 = G[0, p], G[1, p], G[2, p], G[3, p]
+                f = r * G0 + gr * G1 + b * G2 + d * G3 + G[4, p]
+                w = alpha * t
+                dn = done[ui] + w * f
+                done[ui] = dn
+                a6 += w * G0
+                a7 += w * G1
+                a8 += w * G2
+                a9 += w * G3
+                if live:
+                    dx = xy[ui] - mx
+                    g_alpha = t * f - (total[ui] - dn) / (1.0 - alpha)
+                    g_maha = -0.5 * g_alpha * alpha
+                    a0 -= 2.0 * g_maha * (A * dx + B * dy)
+                    a1 -= 2.0 * g_maha * (B * dx + C * dy)
+                    a2 += g_maha * dx * dx
+                    a3 += 2.0 * g_maha * dx * dy
+                    a4 += g_maha * dy * dy
+                    a5 += g_alpha * gauss
+                T[ui] = t * (1.0 - alpha)
+            g[s, 0] += a0
+            g[s, 1] += a1
+            g[s, 2] += a2
+            g[s, 3] += a3
+            g[s, 4] += a4
+            g[s, 5] += a5
+            g[s, 6] += a6
+            g[s, 7] += a7
+            g[s, 8] += a8
+            g[s, 9] += a9
 
 
 def composite_backward(
-    feats: np.ndarray,  # [FEAT_DIM, n] features of each splat row
-    sid: np.ndarray,  # [M] int64, the splat row of each pair, pairs grouped by pixel
-    offsets: np.ndarray,  # [P + 1] int64
+    feats: np.ndarray,  # [FEAT_DIM, n] features of each column RowPairs.col names
+    pairs: RowPairs,
     g_out: np.ndarray,  # [5, P] ∂L/∂(the outputs of composite_forward)
     forward: tuple,  # composite_forward's (sums, gauss) for these feats and pairs
-    W: int, sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
+    sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
 ) -> np.ndarray:
-    """[FEAT_DIM, n] ∂L/∂feats summed over each splat row's pairs (float64 sums per pixel band,
-    added in band order), the dtype of feats. With sid = arange(M) and per-pair feats, the
-    gradient of every pair. The rules are the forward's (its Gaussian values already apply
-    sigma_extent and min_alpha)."""
-    (sums, gauss), fs, P = forward, np.ascontiguousarray(feats.T), offsets.shape[0] - 1
-    args = (fs, sid, offsets, np.ascontiguousarray(g_out), sums, gauss, int(W),
+    """[FEAT_DIM, n] ∂L/∂feats summed over each column's pairs (float64 sums per part, added in
+    part order), the dtype of feats. With `per_pair_rows` and per-pair feats, the gradient of
+    every pair. The rules are the forward's (its Gaussian values already apply sigma_extent and
+    min_alpha)."""
+    (sums, gauss), fs, W = forward, np.ascontiguousarray(feats.T), pairs.W
+    P = (pairs.rows.shape[0] - 1) * W
+    args = (fs, *pairs[:4], np.ascontiguousarray(g_out), sums, gauss, W,
             *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha), float(min_transmittance))
-    g = _band_sums(_backward_kernel, args, offsets, (feats.shape[1], feats.shape[0]))
+    g = _part_sums(_backward_kernel, args, _row_sets(), (feats.shape[1], feats.shape[0]))
     return np.ascontiguousarray(g.T.astype(feats.dtype))
 
 
@@ -362,7 +477,7 @@ def fisher_pairs(
     args = (fs, sid, offsets, int(W), *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha),
             float(min_transmittance), np.asarray(background, np.float64),
             np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac))
-    return _band_sums(_fisher_kernel, args, offsets, (feats.shape[1], jac.shape[2] + 4))
+    return _part_sums(_fisher_kernel, args, _pixel_bands(offsets), (feats.shape[1], jac.shape[2] + 4))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -143,11 +143,11 @@ def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -
 def _per_splat_compiled(proj, opac, colors, jac, camera, bg, cw, cfg) -> torch.Tensor:
     """[n, nθ + 4] (θ..., opacity, colour) Fisher per projected splat, compiled (no graph)."""
     rules = tuple(compositing_rules(cfg).values())
-    sid, offsets = _enumerate_pairs(proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(),
-                                    opac, camera.height, camera.width, *rules[:3])
+    pairs = _enumerate_pairs(proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(),
+                             opac, camera.height, camera.width, *rules[:3])
     feats = splat_features(proj, opac, colors).detach()
-    H = composite_cpu.fisher_pairs(feats.numpy(), sid.numpy(), offsets.numpy(), jac.detach().numpy(),
-                                   bg.detach().numpy(), cw, camera.width, *rules)
+    H = composite_cpu.fisher_pairs(feats.numpy(), pairs.sid.numpy(), pairs.offsets.numpy(),
+                                   jac.detach().numpy(), bg.detach().numpy(), cw, camera.width, *rules)
     return torch.from_numpy(H).to(feats.dtype)
 
 

@@ -8,12 +8,13 @@ the pairs inside each splat's ellipse:
 1. project the splats (``project_gaussians``), sort them by camera depth;
 2. per splat, the ellipse dᵀΣ⁻¹d ≤ r² outside which a pair fails a rule, r² = min(k²,
    2 ln(o / min_alpha)); per pixel row of it the exact column interval (plus a tiny slack);
-3. enumerate those pixels of all splats, grouped by pixel with a counting sort (the depth
-   order survives inside each pixel); pairs that fail the exact rules get α = 0 and so change
-   nothing;
+3. sort those row intervals of all splats by image row with a counting sort (the depth order
+   survives inside each row, so inside each pixel); pairs that fail the exact rules get α = 0
+   and so change nothing;
 4. composite front to back, w = α T, T the product of (1 − α) over the pixel's earlier pairs;
    on the CPU the forward and the first-order backward are fused compiled kernels
-   (`composite_cpu`, float64 accumulators). Per-pair features are kept feature-major
+   (`composite_cpu`, float64 accumulators) that walk each image row's intervals; the torch ops
+   read the same pairs grouped by pixel. Per-pair features are kept feature-major
    [FEAT_DIM, M] (contiguous rows). The same closed-form backward is also written in torch ops
    (T = exp of a segmented float64 cumsum of log(1 − α)), so it can itself be differentiated
    (create_graph, for ∂Fisher/∂X_WC); it is the reference the kernels are tested against.
@@ -206,22 +207,17 @@ def _enumerate_pairs(
     sigma_extent: float,
     min_alpha: float,
     max_alpha: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Candidate (pixel, splat) pairs grouped by pixel, in splat (= depth) order inside each.
+) -> "_Pairs":
+    """Candidate (pixel, splat) pairs, in splat (= depth) order inside each pixel.
 
     A superset (by a tiny slack) of the pairs that pass the contract's rules: per splat, per
-    pixel row of its ellipse dᵀΣ⁻¹d ≤ r², the exact column interval of that row
-    (`composite_cpu.enumerate_pairs`, a counting sort). The caller applies the exact rules.
-    Returns sid [M] (projected row of each pair) and offsets [H·W + 1] (pixel p's pairs are
-    sid[offsets[p]:offsets[p+1]]), long, on the inputs' device.
+    pixel row of its ellipse dᵀΣ⁻¹d ≤ r², the exact column interval of that row, sorted by image
+    row (`composite_cpu.enumerate_row_pairs`, a counting sort). The caller applies the exact rules.
     """
-    dev = mean2d.device
-    if mean2d.shape[0] == 0 or max_alpha < min_alpha:
-        offsets = torch.zeros(H * W + 1, dtype=torch.long, device=dev)
-        return offsets[:0], offsets
-    cpu = [t.cpu().to(torch.float64).numpy() for t in (mean2d, cov2d[:, 2], conic, opac)]
-    offsets, sid = composite_cpu.enumerate_pairs(*cpu, H, W, sigma_extent, min_alpha, _BOX_SLACK)
-    return torch.from_numpy(sid).to(dev), torch.from_numpy(offsets).to(dev)
+    n = mean2d.shape[0] if max_alpha >= min_alpha else 0
+    cpu = [t[:n].cpu().to(torch.float64).numpy() for t in (mean2d, cov2d[:, 2], conic, opac)]
+    rows = composite_cpu.enumerate_row_pairs(*cpu, H, W, sigma_extent, min_alpha, _BOX_SLACK)
+    return _Pairs(rows, H, W, mean2d.device)
 
 
 def _needs_graph(*ts: torch.Tensor) -> bool:
@@ -310,24 +306,45 @@ def _transmittance(alpha, seg_first, min_transmittance):
     return T.to(alpha.dtype), T.detach() >= min_transmittance
 
 
-class _Pairs(NamedTuple):
-    """Pairs grouped by pixel (`_enumerate_pairs`) and the image they composite into."""
+class _Pairs:
+    """Candidate pairs (`_enumerate_pairs`) and the image they composite into: by image row for
+    the compiled kernels (`rows`), grouped by pixel for the torch ops (`sid`, `offsets`, made on
+    first use)."""
 
-    sid: torch.Tensor  # [M] long, the feature column of each pair (arange: features per pair)
-    offsets: torch.Tensor  # [P + 1] long, pixel p's pairs are offsets[p]:offsets[p+1]
-    H: int
-    W: int
-    gathered: bool = False  # True: feats hold one column per pair already (sid = arange(M))
+    def __init__(self, rows: composite_cpu.RowPairs, H: int, W: int, device, *, gathered: bool = False,
+                 grouped: tuple[torch.Tensor, torch.Tensor] | None = None):
+        self.rows, self.H, self.W, self.device = rows, H, W, device
+        self.gathered = gathered  # True: feats hold one column per pair already (sid = arange(M))
+        self._grouped = grouped
+
+    def _by_pixel(self) -> tuple[torch.Tensor, torch.Tensor]:
+        if self._grouped is None:
+            offsets, sid = composite_cpu.pixel_pairs(self.rows)
+            self._grouped = (torch.from_numpy(sid).to(self.device), torch.from_numpy(offsets).to(self.device))
+        return self._grouped
+
+    @property
+    def sid(self) -> torch.Tensor:
+        """[M] long, the feature column of each pair, pairs grouped by pixel."""
+        return self._by_pixel()[0]
+
+    @property
+    def offsets(self) -> torch.Tensor:
+        """[P + 1] long, pixel p's pairs are sid[offsets[p]:offsets[p+1]]."""
+        return self._by_pixel()[1]
 
     def pix(self) -> torch.Tensor:
-        """[M] long, the flat pixel index v·W + u of each pair (non-decreasing)."""
+        """[M] long, the flat pixel index v·W + u of each pair grouped by pixel (non-decreasing)."""
         P = self.H * self.W
-        return torch.repeat_interleave(torch.arange(P, device=self.sid.device), self.offsets.diff(),
+        return torch.repeat_interleave(torch.arange(P, device=self.device), self.offsets.diff(),
                                        output_size=self.sid.shape[0])
 
     def per_pair(self) -> "_Pairs":
-        """The same pairs reading features already gathered per pair (sid = arange(M))."""
-        return self._replace(sid=torch.arange(self.sid.shape[0], device=self.sid.device), gathered=True)
+        """The same pairs reading features already gathered per pair, in pixel order."""
+        offsets = self.offsets
+        rows = composite_cpu.per_pair_rows(offsets.cpu().numpy(), self.W)
+        sid = torch.arange(self.sid.shape[0], device=self.device)
+        return _Pairs(rows, self.H, self.W, self.device, gathered=True, grouped=(sid, offsets))
 
 
 def _pair_terms(feats, pairs: _Pairs, rules):
@@ -386,7 +403,7 @@ class _RasterizePairs(torch.autograd.Function):
         if feats.device.type != "cpu":
             return _composite_torch(feats, pairs, rules)
         ctx.sums = composite_cpu.composite_forward(  # (sums, gauss): what the compiled backward reads
-            feats.detach().numpy(), pairs.sid.numpy(), pairs.offsets.numpy(), pairs.W, *rules)
+            feats.detach().numpy(), pairs.rows, *rules)
         return torch.from_numpy(ctx.sums[0]).to(feats.dtype)
 
     @staticmethod
@@ -396,13 +413,12 @@ class _RasterizePairs(torch.autograd.Function):
             g_feats = _composite_backward_torch(feats, ctx.pairs, ctx.rules, g_out)
         else:
             g_feats = torch.from_numpy(composite_cpu.composite_backward(
-                feats.detach().numpy(), ctx.pairs.sid.numpy(), ctx.pairs.offsets.numpy(),
-                g_out.detach().numpy(), ctx.sums, ctx.pairs.W, *ctx.rules))
+                feats.detach().numpy(), ctx.pairs.rows, g_out.detach().numpy(), ctx.sums, *ctx.rules))
         return g_feats, None, None, None, None, None
 
 
 def composite_pairs(
-    pairs: _Pairs,  # pairs grouped by pixel (`_enumerate_pairs`)
+    pairs: _Pairs,  # the candidate pairs (`_enumerate_pairs`)
     feats: torch.Tensor,  # [FEAT_DIM, n] splat features, the columns pairs.sid indexes
     *,
     background: torch.Tensor,  # [3]
@@ -436,17 +452,16 @@ def rasterize_projected(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Composite projected splats; returns flat (rgb [P, 3], depth [P], alpha [P])."""
     H, W = camera.height, camera.width
-    sid, offsets = _enumerate_pairs(
+    pairs = _enumerate_pairs(
         proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(), opacities.detach(),
         H, W, sigma_extent, min_alpha, max_alpha,
     )
-    pairs = _Pairs(sid, offsets, H, W)
     feats = splat_features(proj, opacities, colors)  # [FEAT_DIM, n]
     if capture is not None:
-        feats = _GatherRows.apply(feats, sid)  # [FEAT_DIM, M], one column per pair
+        feats = _GatherRows.apply(feats, pairs.sid)  # [FEAT_DIM, M], one column per pair
         if capture.detach:
             feats = feats.detach().requires_grad_(True)
-        capture.pix, capture.sid, capture.feats = pairs.pix(), sid, feats
+        capture.pix, capture.sid, capture.feats = pairs.pix(), pairs.sid, feats
         pairs = pairs.per_pair()
     return composite_pairs(
         pairs, feats, background=background, sigma_extent=sigma_extent,

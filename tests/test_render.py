@@ -281,26 +281,24 @@ def test_compiled_compositing_equals_the_torch_ops(dtype, min_transmittance):
     random scene with overlapping splats and a random output gradient, with and without pixels
     that stop early."""
     from drake_riskview import composite_cpu
-    from drake_riskview.render import (_composite_backward_torch, _composite_torch, _enumerate_pairs,
-                                       _Pairs, splat_features)
+    from drake_riskview.render import _composite_backward_torch, _composite_torch, _enumerate_pairs, splat_features
 
     means, scales, _, opac, colors = [None if a is None else a.to(dtype) for a in scene(n=60, seed=11)]
     proj = project_gaussians(means, scales, None, CAM, X0.to(dtype), 0.3)
     rules = (3.0, 1.0 / 255.0, 0.99, min_transmittance)
-    sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
-                                    CAM.height, CAM.width, *rules[:3])
-    pairs = _Pairs(sid, offsets, CAM.height, CAM.width)
+    pairs = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
+                             CAM.height, CAM.width, *rules[:3])
+    sid = pairs.sid
     feats = splat_features(proj, opac[proj.index], colors[proj.index])
     assert sid.shape[0] > 5 * CAM.height * CAM.width  # pixels hold several pairs each
     tol = 1e-10 if dtype == F64 else 1e-5
     g_out = torch.randn(5, CAM.height * CAM.width, generator=torch.Generator().manual_seed(3), dtype=dtype)
     # Splat features read through sid, and the same features gathered per pair (fisher.py's case).
     for f, prs in ((feats, pairs), (feats[:, sid].contiguous(), pairs.per_pair())):
-        args = (f.numpy(), prs.sid.numpy(), prs.offsets.numpy())
-        forward = composite_cpu.composite_forward(*args, CAM.width, *rules)
+        forward = composite_cpu.composite_forward(f.numpy(), prs.rows, *rules)
         want = _composite_torch(f, prs, rules)
         assert (torch.from_numpy(forward[0]).to(dtype) - want).abs().max() <= tol * want.abs().max()
-        got = composite_cpu.composite_backward(*args, g_out.numpy(), forward, CAM.width, *rules)
+        got = composite_cpu.composite_backward(f.numpy(), prs.rows, g_out.numpy(), forward, *rules)
         want = _composite_backward_torch(f, prs, rules, g_out)
         assert tuple(got.shape) == tuple(f.shape) and want.abs().max() > 0
         for k in range(want.shape[0]):  # each feature row against its own scale
@@ -323,12 +321,11 @@ def test_compiled_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch
     g_out = torch.randn(5, CAM.height * CAM.width, generator=torch.Generator().manual_seed(1)).numpy()
 
     def everything():
-        sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
-                                        CAM.height, CAM.width, *rules[:3])
-        sums, gauss = composite_cpu.composite_forward(feats, sid.numpy(), offsets.numpy(), CAM.width, *rules)
-        g = composite_cpu.composite_backward(feats, sid.numpy(), offsets.numpy(), g_out, (sums, gauss),
-                                             CAM.width, *rules)
-        return sid.numpy(), sums, g
+        pairs = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, opac[proj.index],
+                                 CAM.height, CAM.width, *rules[:3])
+        sums, gauss = composite_cpu.composite_forward(feats, pairs.rows, *rules)
+        g = composite_cpu.composite_backward(feats, pairs.rows, g_out, (sums, gauss), *rules)
+        return (pairs.sid.numpy(), pairs.offsets.numpy(), *pairs.rows[:4], sums, g)
 
     runs = []
     for cores in (1, 4):
@@ -341,15 +338,15 @@ def test_compiled_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch
 def test_pairs_are_grouped_by_pixel_in_depth_order_and_hold_every_rule_passing_pair():
     """_enumerate_pairs against brute force over all (pixel, splat) pairs: every pair passing
     the contract's rules is listed, once, at its pixel, in splat (= depth) order."""
-    from drake_riskview.render import _enumerate_pairs, _Pairs
+    from drake_riskview.render import _enumerate_pairs
 
     means, scales, _, opac, _ = scene(n=50, seed=12)
     proj = project_gaussians(means, scales, None, CAM, X0, 0.3)
     o = opac[proj.index]
     ext, min_alpha = 3.0, 1.0 / 255.0
-    sid, offsets = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, o, CAM.height, CAM.width,
-                                    ext, min_alpha, 0.99)
-    pix = _Pairs(sid, offsets, CAM.height, CAM.width).pix()
+    pairs = _enumerate_pairs(proj.mean2d, proj.cov2d, proj.conic, o, CAM.height, CAM.width,
+                             ext, min_alpha, 0.99)
+    sid, offsets, pix = pairs.sid, pairs.offsets, pairs.pix()
     assert torch.equal(offsets.diff(), torch.bincount(pix, minlength=CAM.height * CAM.width))
     listed = set(zip(pix.tolist(), sid.tolist()))
     assert len(listed) == pix.shape[0]
