@@ -209,8 +209,9 @@ class MappingConfig:
     max_splats: int = 200_000
     update_fisher_prior: bool = True  # add each keyframe's full Fisher diagonal to map.fisher_prior
     # Which Fisher prior (PriorViews): "running" = each keyframe's diagonal at the parameters when
-    # it was added, summed; "current" = the sum over all keyframes recomputed at the current
-    # parameters after every keyframe (the paper's H_prior; cost grows with the keyframe count).
+    # it was added, summed; "current" = the sum over all keyframes at the current parameters (the
+    # paper's H_prior), computed when read (SplatMapper.prior_for) over the keyframes that see the
+    # splats read (cost grows with those keyframes).
     prior_views: str = "running"
     seed: int = 0
 

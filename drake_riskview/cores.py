@@ -269,8 +269,9 @@ def choose_view(handle: MapHandle, plan: PlanSnapshot, k: int, risk: RiskSnapsho
     weights[sel] = eig_mod.proximity_weights(grid, free, p, means[sel], c.weight_a, c.weight_b,
                                              c.unreachable_distance)
     select = nbv_mod.select_view if select is None else select
-    res = select(gmap, p, nominal_yaw, camera, X_BC, mask, weights, c,
-                 render_cfg=scenario.render, depth_weight=scenario.mapping.depth_weight)
+    res = select(gmap, p, nominal_yaw, camera, X_BC, mask, weights, c, render_cfg=scenario.render,
+                 prior=getattr(handle.core, "prior_for", None),  # a prior computed when read
+                 depth_weight=scenario.mapping.depth_weight)
     return float(res.yaw), float(res.eig), float(res.nominal_eig)
 
 

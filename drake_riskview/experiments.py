@@ -343,7 +343,7 @@ class _Timed:
 def _final_map(run_dir: Path, mapper):
     """The run's final map: the mapping core's (with its Fisher prior), else map.ply, else None."""
     if mapper is not None and len(mapper.map):
-        return mapper.map
+        return mapper.map_with_prior()
     if (run_dir / "map.ply").is_file():
         from drake_riskview.splats import load_ply
 

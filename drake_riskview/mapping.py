@@ -19,8 +19,11 @@ Each keyframe (rgb, depth, X_WC) goes through these steps:
 4. **Prior**: ``map.fisher_prior`` is the full Fisher diagonal summed over the keyframes, rendered
    with ``prior_camera`` (the NBV candidates' camera, nbv.candidate_camera, so that H_new / H_prior
    is a ratio on one scale): with ``prior_views`` "running" each keyframe's diagonal is added at
-   the parameters when it arrives (new splats start at 0); with "current" the sum over all
-   keyframes is recomputed at the current parameters after every keyframe.
+   the parameters when it arrives (new splats start at 0); with "current" it is the sum over all
+   keyframes at the current parameters, computed when it is read (`SplatMapper.prior_for`, for
+   the splats an objective reads, over the keyframes that see them) instead of after every
+   keyframe: nothing changes the parameters between a keyframe and the next read, so the
+   numbers are the same.
 
 After the path, `SplatMapper.refine` runs ``refine_epochs`` passes of the same optimisation over
 all keyframes (a global refinement, as SLAM-style 3DGS mappers end with), then prunes.
@@ -594,14 +597,36 @@ class SplatMapper:
         return gmap.remove(mask)
 
     def _update_prior(self, X_WC: torch.Tensor) -> None:
-        """The Fisher prior after keyframe X_WC [4, 4] (module docstring, step 4)."""
-        if not self.cfg.update_fisher_prior or len(self.map) == 0:
+        """The Fisher prior after keyframe X_WC [4, 4] (module docstring, step 4): "running" adds
+        the keyframe's diagonal now; "current" is computed when it is read (`prior_for`)."""
+        if (not self.cfg.update_fisher_prior or len(self.map) == 0
+                or PriorViews(self.cfg.prior_views) is PriorViews.CURRENT):
             return
-        args = (self.prior_camera, self.render_cfg, self.cfg.depth_weight, self.cfg.frustum_margin)
-        if PriorViews(self.cfg.prior_views) is PriorViews.CURRENT:
-            self.map.fisher_prior = prior_over_views(self.map, [kf.X_WC for kf in self._keyframes], *args)
-        else:
-            self.map.fisher_prior = add_view_to_prior(self.map, self.prior_camera, X_WC, *args[1:])
+        self.map.fisher_prior = add_view_to_prior(self.map, self.prior_camera, X_WC, self.render_cfg,
+                                                  self.cfg.depth_weight, self.cfg.frustum_margin)
+
+    def prior_for(self, rows: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        """H_prior of the current map, every block [N, d], exact in the splats `rows` [N] bool
+        (None: all). "running": the map's own (map.fisher_prior). "current": the sum over the
+        keyframes at the parameters of now, over only the keyframes whose widened frustum holds
+        one of `rows` (a view adds nothing to the splats outside it); the other rows are 0. So an
+        objective over a few splats near the robot costs the keyframes that saw them, not all."""
+        if PriorViews(self.cfg.prior_views) is not PriorViews.CURRENT or not self.cfg.update_fisher_prior:
+            return self.map.fisher_prior
+        poses = [kf.X_WC for kf in self._keyframes]
+        if rows is not None and self.cfg.frustum_margin > 0:
+            rows_t = torch.as_tensor(np.asarray(rows, dtype=bool))
+            poses = [X for X in poses if bool((rows_t & frustum_mask(
+                self.map.means, self.prior_camera, X, self.cfg.frustum_margin, pad_px=FRUSTUM_PAD_PX)).any())]
+        elif rows is not None and not np.any(rows):
+            poses = []
+        return prior_over_views(self.map, poses, self.prior_camera, self.render_cfg, self.cfg.depth_weight,
+                                self.cfg.frustum_margin)
+
+    def map_with_prior(self):
+        """The map with map.fisher_prior brought up to date for every splat (`prior_for`)."""
+        self.map.fisher_prior = self.prior_for()
+        return self.map
 
 
 def prior_over_views(gmap, poses, camera: PinholeCamera, render_cfg: RenderConfig, depth_weight: float,

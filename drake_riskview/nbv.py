@@ -30,6 +30,7 @@ FisherRF score).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,7 +121,7 @@ class ViewObjective:
         param_set: str = "fast",
         fisher_fn=None,
         render_cfg: RenderConfig | None = None,
-        prior: dict | None = None,
+        prior: dict | Callable[[np.ndarray], dict] | None = None,  # see `select_view`
         use_pitch: bool = False,
         guard_band: float = 1.3,
         form: EigForm = EigForm.SPLIT,
@@ -148,6 +149,8 @@ class ViewObjective:
         self.lambda_c, self.lambda_p, self.param_set = float(lambda_c), float(lambda_p), param_set
         self.fisher_fn = fisher_fn or _default_fisher()
         self.render_cfg = render_cfg
+        if callable(prior):  # a prior computed when read, for the splats this objective reads
+            prior = prior(m)
         self.prior = prior if prior is not None else getattr(gmap, "fisher_prior", None)
         self.use_pitch = use_pitch
         self.guard_band = float(guard_band)
@@ -387,7 +390,9 @@ def select_view(
     *,
     fisher_fn=None,  # fisher_diagonal-compatible callable (default drake_riskview.fisher)
     render_cfg: RenderConfig | None = None,
-    prior: dict | None = None,  # override of gmap.fisher_prior
+    # Override of gmap.fisher_prior: a dict of blocks [N, d], or a callable rows [N] bool -> such a
+    # dict exact in those rows (mapping.SplatMapper.prior_for), called with the splats scored.
+    prior: dict | Callable[[np.ndarray], dict] | None = None,
     depth_weight: float = 1.0,  # depth channel weight of the Fisher (the prior's: mapping.depth_weight)
 ) -> NbvResult:
     """The next-best view at ``p_WB``: multi-start, then gradient ascent on S¹ (or a

@@ -97,8 +97,9 @@ class MapHandle:
     counters. Shared by reference (see the module docstring).
 
     Attributes:
-      core: the mapping object (``.add_keyframe(rgb, depth, X_WC)``, ``.map``), or None for the
-        placeholder that a freshly allocated context holds until the mapper's first update.
+      core: the mapping object (``.add_keyframe(rgb, depth, X_WC)``, ``.map``; optionally
+        ``.prior_for(rows)``, a Fisher prior computed when read), or None for the placeholder
+        that a freshly allocated context holds until the mapper's first update.
       observed: the observed-space object (``.integrate(depth, camera, X_WC)``) or None.
       version: increments whenever the map changes (each keyframe).
       capture_count: number of capture requests the map has incorporated.

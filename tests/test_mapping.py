@@ -515,6 +515,8 @@ def test_current_prior_is_every_keyframe_at_the_current_parameters_and_candidate
         m.add_keyframe(rgb, depth, X)
         run.add_keyframe(rgb, depth, X)
     g = m.map
+    assert all(float(v.abs().sum()) == 0.0 for v in g.fisher_prior.values())  # computed when read
+    prior = m.prior_for()
     expect = None
     for X in poses:  # independently: each keyframe's diagonal on the final map, candidate camera
         H = fisher_diagonal(g, cam_c, torch.as_tensor(X, dtype=g.dtype), param_set="full",
@@ -522,9 +524,49 @@ def test_current_prior_is_every_keyframe_at_the_current_parameters_and_candidate
         expect = H if expect is None else {k: expect[k] + H[k] for k in H}
     for k in expect:
         tol = 1e-6 * float(expect[k].abs().max())
-        np.testing.assert_allclose(g.fisher_prior[k].numpy(), expect[k].numpy(), rtol=1e-6, atol=tol)
+        np.testing.assert_allclose(prior[k].numpy(), expect[k].numpy(), rtol=1e-6, atol=tol)
     # The running prior keeps keyframe 1 at the parameters it had then: not the same numbers.
-    assert not torch.allclose(run.map.fisher_prior["means"], g.fisher_prior["means"], rtol=1e-3)
+    assert not torch.allclose(run.map.fisher_prior["means"], prior["means"], rtol=1e-3)
+    assert m.map_with_prior() is g and all(torch.equal(g.fisher_prior[k], prior[k]) for k in prior)
+
+
+def test_current_prior_for_some_splats_reads_only_the_keyframes_that_see_them(monkeypatch):
+    """prior_for(rows) equals the prior over every keyframe in those rows, bit for bit (0 in the
+    others), and evaluates only the keyframes whose widened frustum holds one of them; under
+    "current" a keyframe computes no Fisher at all."""
+    import dataclasses
+
+    from drake_riskview import fisher
+    from drake_riskview.config import load_scenario
+
+    cfg = dataclasses.replace(load_scenario(preset="paper").mapping, iterations_per_keyframe=2,
+                              seed_stride=4, prune_opacity=0.0, prune_scale=1e9)
+    assert cfg.frustum_margin > 0
+    calls = []
+    real = fisher.fisher_diagonal
+    monkeypatch.setattr(fisher, "fisher_diagonal", lambda *a, **k: calls.append(1) or real(*a, **k))
+    rgb, depth = plane_frame()
+    m = SplatMapper(CAM, cfg, RenderConfig())
+    first_added = m.add_keyframe(rgb, depth, X_WC_from_pose(0.0, 0.0, 0.0, X_BC)).added
+    for yaw in (0.0, 3.0):  # the last keyframe looks back, away from the first one's splats
+        m.add_keyframe(rgb, depth, X_WC_from_pose(0.0, 0.0, yaw, X_BC))
+    assert not calls
+    full = m.prior_for()
+    assert len(calls) == 3
+    first = torch.zeros(len(m.map), dtype=torch.bool)
+    first[:first_added] = True  # the first keyframe's seeds
+    sees = [bool((first & frustum_mask(m.map.means, CAM, kf.X_WC, cfg.frustum_margin, pad_px=FRUSTUM_PAD_PX)).any())
+            for kf in m._keyframes]
+    assert sees[0] and not all(sees)
+    calls.clear()
+    part = m.prior_for(first.numpy())
+    assert len(calls) == sum(sees)
+    for k in full:
+        assert torch.equal(part[k][first], full[k][first]), k
+        assert float(part[k][~first].abs().sum()) < float(full[k][~first].abs().sum())
+    calls.clear()
+    none = m.prior_for(np.zeros(len(m.map), bool))
+    assert not calls and all(float(v.abs().sum()) == 0.0 for v in none.values())
 
 
 def test_optimisation_over_the_window_splats_equals_the_whole_map(monkeypatch):

@@ -380,3 +380,27 @@ def test_central_difference_gradient_agrees_with_autograd():
     assert grads[1] == pytest.approx(grads[0], rel=1e-4)
     with pytest.raises(InputError, match="gradient_step"):
         objective(g, gradient_step=0.0)
+
+
+def test_a_prior_computed_when_read_is_asked_for_the_splats_the_objective_scores():
+    """select_view with a callable prior (mapping.SplatMapper.prior_for) calls it with its mask
+    and chooses exactly as with that prior given as a dict."""
+    from drake_riskview.mapping import prior_over_views
+    from drake_riskview.nbv import candidate_camera, select_view
+
+    g = blob_map(300, 8)
+    cfg = _paper_nbv()
+    g.fisher_prior = prior_over_views(g, [_pose((0.0, 0.0), 0.3)], candidate_camera(CAM, cfg), RC, 1.0, None)
+    mask = np.zeros(len(g), bool)
+    mask[::3] = True
+    asked = []
+
+    def prior_for(rows):
+        asked.append(np.array(rows))
+        return g.fisher_prior
+
+    args = (g, (0.0, 0.0), 0.0, CAM, X_BC, mask, np.ones(len(g)), cfg)
+    lazy = select_view(*args, render_cfg=RC, prior=prior_for)
+    given = select_view(*args, render_cfg=RC, prior=g.fisher_prior)
+    assert asked and all(np.array_equal(r, mask) for r in asked)
+    assert (lazy.yaw, lazy.eig, lazy.nominal_eig) == (given.yaw, given.eig, given.nominal_eig)
