@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +67,9 @@ class FigureConfig:
     gamma_linewidth: float = 1.5  # points
     optimized_rgb: tuple = (0.0, 0.45, 0.9)
     nominal_rgb: tuple = (0.6, 0.6, 0.6)
+    # EIG-gain box plots: a symmetric-log axis, linear within ± this many %, so gains of a few %
+    # and of 10⁶ % (a nominal view that sees almost nothing of the mask) share one figure.
+    eig_gain_linear_pct: float = 10.0
 
 
 def _xy(name: str, p) -> np.ndarray:
@@ -325,23 +328,28 @@ def eig_gain_distribution_figure(
     title: str = "In-loop EIG gain of the optimised over the nominal view",
     cfg: FigureConfig | None = None,
 ) -> Path:
-    """Box plots of per-waypoint % EIG gains, one per scene label (``gains[label]``: [K] %),
-    with the median and the number of views under each box; an empty figure says "no views"."""
+    """Horizontal box plots of per-waypoint % EIG gains, one per scene label (``gains[label]``: [K]
+    %), each labelled with its median and number of views, on a symmetric-log axis; an empty
+    figure says "no views"."""
     cfg = cfg or FigureConfig()
-    fig = new_figure(cfg)
-    ax = fig.add_subplot(1, 1, 1)
     labels = [k for k, v in gains.items() if len(v)]
+    fig = new_figure(replace(cfg, width=1.5 * cfg.width, height=max(cfg.height, 1.2 + 0.45 * len(labels))))
+    ax = fig.add_subplot(1, 1, 1)
     if labels:
         data = [np.asarray(gains[k], float) for k in labels]
-        ax.boxplot(data, showfliers=True)
-        ax.set_xticks(np.arange(1, len(labels) + 1))
-        ax.set_xticklabels([f"{k}\nmedian {np.median(d):+.1f} %, n={len(d)}" for k, d in zip(labels, data)],
-                           fontsize="small", rotation=20)
-        ax.axhline(0.0, color="k", lw=0.8)
+        ax.boxplot(data, vert=False, showfliers=True)
+        ax.set_yticks(np.arange(1, len(labels) + 1))
+        ax.set_yticklabels([f"{k}: median {np.median(d):+.3g} %, n={len(d)}" for k, d in zip(labels, data)],
+                           fontsize="small")
+        ax.invert_yaxis()
+        ax.set_xscale("symlog", linthresh=cfg.eig_gain_linear_pct)
+        ax.set_xlim(left=-100.0)  # EIG is non-negative: no view loses more than all of it
+        ax.axvline(0.0, color="k", lw=0.8)
     else:
         ax.text(0.5, 0.5, "no views", ha="center", va="center", transform=ax.transAxes)
-    ax.set_ylabel("EIG gain (%)")
+    ax.set_xlabel(f"EIG gain (%, symmetric log: linear within ±{cfg.eig_gain_linear_pct:g} %)")
     ax.set_title(title)
+    fig.tight_layout()
     return save_figure(fig, out)
 
 

@@ -3,6 +3,7 @@ benchmark to the same tables, the summary's intervals and the claims' verdicts, 
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from drake_riskview import ablation as A
 from drake_riskview import claims as C
 from drake_riskview import experiments as X
 from drake_riskview import nbv as nbv_mod
+from drake_riskview.atomic import json_safe
 from drake_riskview.cli import build_parser, scenario_from_args
 from drake_riskview.config import (
     SCENARIOS_DIR,
@@ -170,6 +172,22 @@ def test_claim_verdicts_from_paired_seeds():
     assert rows["longer than shortest"]["verdict"] == "not shown"  # interval contains zero
     md = C.claims_markdown([ours, nominal], title="t")
     assert "**quality falls with R.**" in md and "It holds in: s (default)" in md
+
+
+def test_the_shipped_tables_are_the_summary_of_the_shipped_runs():
+    """benchmarks/results/ablation_runs holds every run record the shipped ablation tables were made
+    from: summarising them again gives ablation.json's cells, its tables and claims.md exactly."""
+    results = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
+    records = [json.loads(p.read_text()) for p in sorted((results / "ablation_runs").glob("*.json"))]
+    shipped = json.loads((results / "ablation.json").read_text())
+    assert len(records) == sum(c["n_seeds"] + c["n_failed"] for c in shipped["cells"])
+    order = {(c["scene"], c["variant"], c["preset"]): i for i, c in enumerate(shipped["cells"])}
+    records.sort(key=lambda r: order[r["scene"], r["variant"], r["preset"]])  # the sweep's job order
+    rows = json.loads(json.dumps(json_safe(A.summarize(records))))
+    assert rows == shipped["cells"]
+    title, wall = shipped["title"], shipped["wall_time_s"]
+    assert A.markdown_tables(rows, title=title, wall_time_s=wall) == (results / "ablation_tables.md").read_text()
+    assert C.claims_markdown(rows, title=title) == (results / "claims.md").read_text()
 
 
 # ------------------------------------------------------------------------------------------------
