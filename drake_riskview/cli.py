@@ -328,15 +328,16 @@ def cmd_run(args) -> int:
 def cmd_benchmark(args) -> int:
     """``drake-riskview benchmark``: scenes × seeds of closed-loop runs and the paper's tables."""
     from drake_riskview import experiments
+    from drake_riskview.protocol import RunState
 
     spec = experiments.load_spec(args.spec)
     out_dir = Path(args.out) if args.out else Path("runs") / f"benchmark_{spec.name}"
     res = experiments.run_benchmark(spec, out_dir, seeds=args.seeds, quick=args.quick,
                                     ray_address=args.ray, ray_workers=args.ray_workers,
                                     progress=not args.no_progress)
-    n_fail = len(res["tables"]["failures"])
+    n_fail = sum(r.get("status") != RunState.GOAL_REACHED.value for r in res["records"])
     log.info("%d runs, %d not reaching the goal or with errors; tables in %s",
-             len(res["records"]), n_fail, out_dir / "tables.md")
+             len(res["records"]), n_fail, out_dir)
     print(out_dir.resolve())
     return experiments.benchmark_exit_code(res["records"])
 
