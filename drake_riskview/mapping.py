@@ -613,15 +613,9 @@ class SplatMapper:
         objective over a few splats near the robot costs the keyframes that saw them, not all."""
         if PriorViews(self.cfg.prior_views) is not PriorViews.CURRENT or not self.cfg.update_fisher_prior:
             return self.map.fisher_prior
-        poses = [kf.X_WC for kf in self._keyframes]
-        if rows is not None and self.cfg.frustum_margin > 0:
-            rows_t = torch.as_tensor(np.asarray(rows, dtype=bool))
-            poses = [X for X in poses if bool((rows_t & frustum_mask(
-                self.map.means, self.prior_camera, X, self.cfg.frustum_margin, pad_px=FRUSTUM_PAD_PX)).any())]
-        elif rows is not None and not np.any(rows):
-            poses = []
-        return prior_over_views(self.map, poses, self.prior_camera, self.render_cfg, self.cfg.depth_weight,
-                                self.cfg.frustum_margin)
+        rows_t = None if rows is None else torch.as_tensor(np.asarray(rows, dtype=bool))
+        return prior_over_views(self.map, [kf.X_WC for kf in self._keyframes], self.prior_camera,
+                                self.render_cfg, self.cfg.depth_weight, self.cfg.frustum_margin, rows=rows_t)
 
     def map_with_prior(self):
         """The map with map.fisher_prior brought up to date for every splat (`prior_for`)."""
@@ -630,22 +624,27 @@ class SplatMapper:
 
 
 def prior_over_views(gmap, poses, camera: PinholeCamera, render_cfg: RenderConfig, depth_weight: float,
-                     frustum_margin: float | None, fisher_fn=None) -> dict[str, torch.Tensor]:
+                     frustum_margin: float | None, fisher_fn=None, *,
+                     rows: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """H_prior at gmap's current parameters: the full Fisher diagonal summed over the views
-    `poses` (each [4, 4] X_WC), every block [N, d] (a new dict; gmap.fisher_prior is unchanged)."""
+    `poses` (each [4, 4] X_WC), every block [N, d] (a new dict; gmap.fisher_prior is unchanged).
+    `rows` [N] bool: only the views whose widened frustum holds one of these splats (exact in
+    them; see `add_view_to_prior`)."""
     prior = {k: torch.zeros_like(v) for k, v in gmap.fisher_prior.items()}
     for X_WC in poses:
         prior = add_view_to_prior(gmap, camera, X_WC, render_cfg, depth_weight, frustum_margin,
-                                  fisher_fn, prior=prior)
+                                  fisher_fn, prior=prior, rows=rows)
     return prior
 
 
 def add_view_to_prior(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cfg: RenderConfig,
                       depth_weight: float, frustum_margin: float | None, fisher_fn=None, *,
-                      prior: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+                      prior: dict[str, torch.Tensor] | None = None,
+                      rows: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """`prior` (default gmap.fisher_prior) plus the full Fisher diagonal of the view X_WC [4, 4]
     (a new dict; every block [N, d]). Only splats inside the frustum widened by
-    `frustum_margin` are evaluated (the others get no information from this view)."""
+    `frustum_margin` are evaluated (the others get no information from this view); with `rows`
+    [N] bool the view is skipped unless that frustum holds one of those splats."""
     if fisher_fn is None:
         from drake_riskview.fisher import fisher_diagonal as fisher_fn
     X = torch.as_tensor(X_WC, dtype=gmap.dtype)
@@ -654,8 +653,8 @@ def add_view_to_prior(gmap, camera: PinholeCamera, X_WC: torch.Tensor, render_cf
                                          pad_px=FRUSTUM_PAD_PX)).squeeze(1)
     else:
         idx = torch.arange(len(gmap))
-    prior = {k: v.clone() for k, v in (gmap.fisher_prior if prior is None else prior).items()}
-    if idx.numel() == 0:
+    prior = dict(gmap.fisher_prior if prior is None else prior)  # index_add below is out of place
+    if idx.numel() == 0 or (rows is not None and not bool(rows[idx].any())):
         return prior
     H = fisher_fn(gmap.select(idx), camera, X, param_set="full", cfg=render_cfg,
                   depth_weight=depth_weight)
