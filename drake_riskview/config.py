@@ -86,6 +86,13 @@ class EigForm(enum.Enum):
     PAPER = "paper"  # Σ v (H_new + λ) / (H_prior + λ)
 
 
+class NbvObjective(enum.Enum):
+    """What the NBV maximises (nbv.ViewObjective)."""
+
+    FISHER = "fisher"  # the EIG over the masked splats (eig.py)
+    FISHER_COVERAGE = "fisher_coverage"  # + the never-observed cells it would see (coverage.py)
+
+
 class StopRule(enum.Enum):
     """Early stop of the NBV ascent (nbv.step_gain): what a step's EIG gain is divided by."""
 
@@ -349,6 +356,9 @@ class NbvConfig:
     # "paper" = Σ v (H_new + λ) / (H_prior + λ), H = diag(JᵀJ) + λI in candidate and prior alike,
     # λ = fisher_lambda (denominators >= λ; a ratio of 1 where no view informs a parameter).
     eig_form: str = "split"
+    # NbvObjective: "fisher" = the EIG alone; "fisher_coverage" adds the never-observed cells of
+    # the forward mask the view would see, each valued as one newly seeded splat (coverage.py).
+    objective: str = "fisher"
     lambda_c: float = 0.0  # λ_c added to each numerator term ("split")
     lambda_p: float = 0.1  # λ_p added to the prior (0.1 AG-SLAM preset, 1e-6 FisherRF preset; "split")
     fisher_lambda: float = 0.01  # λ of H = diag(JᵀJ) + λI ("paper"), in squared pixel-value units
@@ -862,7 +872,7 @@ AT_LEAST_ONE_FIELDS = ("planning.proxy_radius_growth",)  # growth factors (δ ne
 CHOICE_FIELDS = (  # string fields holding an Enum's value
     ("risk.mode", RiskMode), ("mapping.prior_views", PriorViews), ("planning.gamma_reference", GammaReference),
     ("planning.mask_shape", MaskShape), ("planning.mask_on", MaskOn), ("nbv.eig_form", EigForm), ("nbv.stop_rule", StopRule),
-    ("nbv.yaw_gradient", YawGradient), ("sensing.profile", SensingProfile),
+    ("nbv.yaw_gradient", YawGradient), ("nbv.objective", NbvObjective), ("sensing.profile", SensingProfile),
 )
 RANGE_RULES = (
     ("> 0", lambda v: v > 0, POSITIVE_FIELDS),

@@ -13,8 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from drake_riskview.config import MaskOn, Scenario, safe_threshold
+from drake_riskview.config import MaskOn, NbvObjective, Scenario, safe_threshold, sensor_model
+from drake_riskview.coverage import UnseenCells, unseen_cells
 from drake_riskview.eig import proximity_weights
+from drake_riskview.fisher import PARAM_SETS
 from drake_riskview.grid import GridSpec
 from drake_riskview.mapping import SplatMapper
 from drake_riskview.nbv import candidate_camera, select_view
@@ -297,10 +299,41 @@ def choose_view(handle: MapHandle, plan: PlanSnapshot, k: int, risk: RiskSnapsho
     weights = np.zeros(len(means))
     weights[sel] = proximity_weights(grid, free, p, means[sel], c.weight_a, c.weight_b, c.unreachable_distance)
     select = select_view if select is None else select
+    coverage = coverage_cells(handle, plan, p, grid, free, scenario=scenario, camera=camera, X_BC=X_BC)
     res = select(gmap, p, nominal_yaw, camera, X_BC, mask, weights, c, render_cfg=scenario.render,
                  prior=getattr(handle.core, "prior_for", None),  # a prior computed when read
-                 depth_weight=scenario.mapping.depth_weight)
+                 depth_weight=scenario.mapping.depth_weight, coverage=coverage)
     return float(res.yaw), float(res.eig), float(res.nominal_eig)
+
+
+def sensed_range(scenario: Scenario, camera) -> float:
+    """Metres: the farthest depth the camera returns (its far plane, or the sensing profile's
+    range limit when nearer)."""
+    limit = sensor_model(scenario.sensing).depth_max_range
+    return min(float(camera.far), limit) if limit > 0 else float(camera.far)
+
+
+def coverage_cells(handle: MapHandle, plan: PlanSnapshot, p_WB: np.ndarray, grid: GridSpec,
+                   free: np.ndarray, *, scenario: Scenario, camera, X_BC) -> UnseenCells | None:
+    """The coverage term's cells at base position p_WB [2] metres (`coverage.unseen_cells`): the
+    never-observed cells of the plan's forward mask (the whole grid without a mask) that a
+    camera there could see, weighted on the NBV's proximity graph (grid, free); None unless
+    ``nbv.objective`` is fisher_coverage and the handle has an observed space."""
+    c = scenario.nbv
+    if NbvObjective(c.objective) is not NbvObjective.FISHER_COVERAGE or handle.observed is None:
+        return None
+    if plan.mask is None:
+        region, box = (lambda q: np.ones(len(q), bool)), None
+    else:
+        c2, r = np.asarray(plan.mask.centers, float)[:, :2], np.asarray(plan.mask.radii, float)
+        region, box = plan.mask.contains, ((c2 - r[:, None]).min(0), (c2 + r[:, None]).max(0))
+    p_WO = np.r_[np.asarray(p_WB, float)[:2], float(np.asarray(X_BC)[2, 3])]
+
+    def weights(q):
+        return proximity_weights(grid, free, p_WB, q, c.weight_a, c.weight_b, c.unreachable_distance)
+
+    d = handle.gmap.parameters_per_splat(PARAM_SETS[c.param_set])
+    return unseen_cells(handle.observed, region, p_WO, sensed_range(scenario, camera), weights, d, box)
 
 
 def default_cores(scenario: Scenario, bounds_min, bounds_max, *, camera, X_BC) -> LoopCores:

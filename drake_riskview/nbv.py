@@ -48,6 +48,7 @@ from drake_riskview.config import (
     YawGradient,
     one_of,
 )
+from drake_riskview.coverage import UnseenCells, coverage_gain
 from drake_riskview.eig import FISHERRF, eig
 from drake_riskview.errors import ConfigError, InputError
 
@@ -127,6 +128,7 @@ class ViewObjective:
         depth_weight: float = 1.0,  # weight of the depth channel in the Fisher, as in the prior
         yaw_gradient: YawGradient = YawGradient.AUTOGRAD,
         gradient_step: float = NbvConfig.gradient_step,  # radians, h of the central difference
+        coverage: UnseenCells | None = None,  # the coverage term's cells (coverage.py); None = off
     ):
         n = len(gmap)
         self.gmap, self.camera, self.X_BC = gmap, camera, np.asarray(X_BC, dtype=float)
@@ -161,6 +163,7 @@ class ViewObjective:
         self.history: list[dict] = []
         self.best: tuple[float, float, float] | None = None  # (eig, yaw, pitch) on all masked splats
         self.masked_index = np.flatnonzero(m)
+        self.coverage = coverage if coverage is not None and len(coverage) else None
 
     def _in_guard_band(self, X_WC: torch.Tensor) -> np.ndarray | None:
         """Splats whose centre lies in front of the near plane and inside ``guard_band`` × the
@@ -176,7 +179,10 @@ class ViewObjective:
 
     @property
     def trivial(self) -> bool:
-        """True when EIG is identically 0 (no splat counts, or zero weights and λ_c = 0)."""
+        """True when EIG is identically 0 (no splat counts, or zero weights and λ_c = 0, and no
+        unseen cell to cover)."""
+        if self.coverage is not None:
+            return False
         if self.masked_index.size == 0:
             return True
         return (self.lambda_c == 0.0 or self.form is EigForm.PAPER) and not bool(torch.any(self.weights[torch.as_tensor(self.masked_index)] > 0))
@@ -187,31 +193,38 @@ class ViewObjective:
         pitch_t = torch.tensor(float(pitch), dtype=self.dtype, requires_grad=grad and self.use_pitch)
         with torch.enable_grad():
             X_WC = X_WC_torch(self.p_WB, yaw_t, self.X_BC, pitch_t if (self.use_pitch or pitch != 0.0) else None)
-            kwargs = {"param_set": self.param_set, "create_graph": grad, "depth_weight": self.depth_weight}
-            if self.render_cfg is not None:
-                kwargs["cfg"] = self.render_cfg
-            keep = self._in_guard_band(X_WC.detach())
-            if keep is not None and not keep.any():  # nothing in view: keep one splat so the
-                # Fisher backend never sees an empty map (EIG is then ~ the λ_c terms alone)
-                keep[0] = True
-            if keep is None:
-                H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
-            else:
-                H_sub = self.fisher_fn(self.gmap.select(torch.as_tensor(keep)), self.camera, X_WC, **kwargs)
-                n = len(self.gmap)
-                H = {}
-                for k, v in H_sub.items():
-                    full = v.new_zeros((n,) + tuple(v.shape[1:]))
-                    H[k] = full.index_put((torch.as_tensor(np.flatnonzero(keep)),), v)
-            H = {k: _finite(v) for k, v in H.items()}
-            if subset is None:
-                mask, scale = self.mask, 1.0
-            else:
-                mask = np.zeros_like(self.mask)
-                mask[subset] = True
-                scale = self.masked_index.size / max(1, subset.size)
-            e = eig(H, self.prior, self.weights, self.lambda_c, self.lambda_p, mask, self.form) * scale
+            e = torch.zeros((), dtype=self.dtype) if self.masked_index.size == 0 else \
+                self._fisher_eig(X_WC, grad, subset)
+            if self.coverage is not None:
+                e = e + coverage_gain(self.coverage, self.camera, X_WC)
         return e, (yaw_t, pitch_t)
+
+    def _fisher_eig(self, X_WC: torch.Tensor, grad: bool, subset: np.ndarray | None) -> torch.Tensor:
+        """The Fisher EIG (eig.eig) of the view X_WC [4, 4] over the masked splats (or `subset`)."""
+        kwargs = {"param_set": self.param_set, "create_graph": grad, "depth_weight": self.depth_weight}
+        if self.render_cfg is not None:
+            kwargs["cfg"] = self.render_cfg
+        keep = self._in_guard_band(X_WC.detach())
+        if keep is not None and not keep.any():  # nothing in view: keep one splat so the
+            # Fisher backend never sees an empty map (EIG is then ~ the λ_c terms alone)
+            keep[0] = True
+        if keep is None:
+            H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
+        else:
+            H_sub = self.fisher_fn(self.gmap.select(torch.as_tensor(keep)), self.camera, X_WC, **kwargs)
+            n = len(self.gmap)
+            H = {}
+            for k, v in H_sub.items():
+                full = v.new_zeros((n,) + tuple(v.shape[1:]))
+                H[k] = full.index_put((torch.as_tensor(np.flatnonzero(keep)),), v)
+        H = {k: _finite(v) for k, v in H.items()}
+        if subset is None:
+            mask, scale = self.mask, 1.0
+        else:
+            mask = np.zeros_like(self.mask)
+            mask[subset] = True
+            scale = self.masked_index.size / max(1, subset.size)
+        return eig(H, self.prior, self.weights, self.lambda_c, self.lambda_p, mask, self.form) * scale
 
     def _gradient(self, e, leaves, yaw: float, pitch: float, subset) -> np.ndarray:
         """[∂EIG/∂yaw, ∂EIG/∂pitch] (pitch 0 unless used) by `self.yaw_gradient`."""
@@ -287,7 +300,7 @@ def eig_lambdas(cfg: NbvConfig) -> tuple[EigForm, float, float]:
 
 
 def _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, render_cfg, prior,
-                    depth_weight, lambdas=None, use_pitch=None):
+                    depth_weight, lambdas=None, use_pitch=None, coverage=None):
     form, lambda_c, lambda_p = eig_lambdas(cfg) if lambdas is None else lambdas
     return ViewObjective(
         gmap, p_WB, candidate_camera(camera, cfg), X_BC, mask, weights,
@@ -295,7 +308,7 @@ def _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, ren
         param_set=cfg.param_set, fisher_fn=fisher_fn, render_cfg=render_cfg, prior=prior,
         use_pitch=cfg.optimize_pitch if use_pitch is None else use_pitch,
         guard_band=cfg.guard_band, yaw_gradient=YawGradient(cfg.yaw_gradient),
-        gradient_step=cfg.gradient_step,
+        gradient_step=cfg.gradient_step, coverage=coverage,
     )
 
 
@@ -393,6 +406,7 @@ def select_view(
     # dict exact in those rows (mapping.SplatMapper.prior_for), called with the splats scored.
     prior: dict | Callable[[np.ndarray], dict] | None = None,
     depth_weight: float = 1.0,  # depth channel weight of the Fisher (the prior's: mapping.depth_weight)
+    coverage: UnseenCells | None = None,  # the coverage term's cells (nbv.objective fisher_coverage)
 ) -> NbvResult:
     """The next-best view at ``p_WB``: multi-start, then gradient ascent on S¹ (or a
     MathematicalProgram solver), as configured by ``cfg`` (see the module docstring). The
@@ -405,7 +419,7 @@ def select_view(
     cfg = cfg or NbvConfig()
     _check_cfg(cfg)
     obj = _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, render_cfg, prior,
-                          depth_weight)
+                          depth_weight, coverage=coverage)
     nominal_yaw = wrap_angle(nominal_yaw)
     if obj.trivial:
         return NbvResult(nominal_yaw, 0.0, 0.0, 0.0, 0, [], cfg.solver)
@@ -534,33 +548,35 @@ def _mp_solver(cfg: NbvConfig):
 # Baselines
 # ------------------------------------------------------------------------------------------------
 def nominal_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *, fisher_fn=None,
-                 render_cfg=None, prior=None, depth_weight: float = 1.0) -> NbvResult:
+                 render_cfg=None, prior=None, depth_weight: float = 1.0, coverage=None) -> NbvResult:
     """The nominal view (e.g. heading along the path)."""
     return _fixed_views(gmap, p_WB, [nominal_yaw], nominal_yaw, camera, X_BC, mask, weights, cfg,
-                        fisher_fn, render_cfg, prior, depth_weight, "nominal")
+                        fisher_fn, render_cfg, prior, depth_weight, "nominal", coverage)
 
 
 def random_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *, seed: int = 0,
-                fisher_fn=None, render_cfg=None, prior=None, depth_weight: float = 1.0) -> NbvResult:
+                fisher_fn=None, render_cfg=None, prior=None, depth_weight: float = 1.0,
+                coverage=None) -> NbvResult:
     """A uniformly random yaw (seeded)."""
     yaw = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
     return _fixed_views(gmap, p_WB, [yaw], nominal_yaw, camera, X_BC, mask, weights, cfg,
-                        fisher_fn, render_cfg, prior, depth_weight, "random")
+                        fisher_fn, render_cfg, prior, depth_weight, "random", coverage)
 
 
 def sweep_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *, n_bins: int = 36,
-               fisher_fn=None, render_cfg=None, prior=None, depth_weight: float = 1.0) -> NbvResult:
+               fisher_fn=None, render_cfg=None, prior=None, depth_weight: float = 1.0,
+               coverage=None) -> NbvResult:
     """Discrete argmax over ``n_bins`` yaws nominal + 2πk/n (FisherRF-style candidate sweep)."""
     if n_bins < 1:
         raise InputError(f"sweep_view: n_bins must be >= 1, got {n_bins}")
     yaws = [nominal_yaw + 2.0 * math.pi * k / n_bins for k in range(n_bins)]
     return _fixed_views(gmap, p_WB, yaws, nominal_yaw, camera, X_BC, mask, weights, cfg,
-                        fisher_fn, render_cfg, prior, depth_weight, f"sweep{n_bins}")
+                        fisher_fn, render_cfg, prior, depth_weight, f"sweep{n_bins}", coverage)
 
 
 def global_fisherrf_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, cfg=None, *,
                          n_bins: int = 36, fisher_fn=None, render_cfg=None, prior=None,
-                         depth_weight: float = 1.0) -> NbvResult:
+                         depth_weight: float = 1.0, coverage=None) -> NbvResult:
     """FisherRF's global score (all splats, unit weights, λ_c = 0, λ_p = 1e-6) maximised over
     ``n_bins`` yaws; the result's ``eig`` / ``nominal_eig`` are re-scored with *our* objective
     (mask, weights, cfg's λ) so that baselines compare on one scale."""
@@ -577,18 +593,19 @@ def global_fisherrf_view(gmap, p_WB, nominal_yaw, camera, X_BC, mask, weights, c
             if v > best:
                 best, best_yaw = v, y
     res = _fixed_views(gmap, p_WB, [best_yaw], nominal_yaw, camera, X_BC, mask, weights, cfg,
-                       fisher_fn, render_cfg, prior, depth_weight, "global_fisherrf")
+                       fisher_fn, render_cfg, prior, depth_weight, "global_fisherrf", coverage)
     res.evaluations += glob.evaluations
     res.history = glob.history + res.history
     return res
 
 
 def _fixed_views(gmap, p_WB, yaws, nominal_yaw, camera, X_BC, mask, weights, cfg, fisher_fn,
-                 render_cfg, prior, depth_weight, method) -> NbvResult:
-    """Score the nominal view and the candidate ``yaws``; return the best candidate."""
+                 render_cfg, prior, depth_weight, method, coverage=None) -> NbvResult:
+    """Score the nominal view and the candidate ``yaws`` (with the coverage term when
+    ``coverage`` holds cells); return the best candidate."""
     cfg = cfg or NbvConfig()
     obj = _make_objective(gmap, p_WB, camera, X_BC, mask, weights, cfg, fisher_fn, render_cfg, prior,
-                          depth_weight, use_pitch=False)
+                          depth_weight, use_pitch=False, coverage=coverage)
     nominal_yaw = wrap_angle(nominal_yaw)
     yaws = [wrap_angle(y) for y in yaws]
     if obj.trivial:

@@ -139,6 +139,12 @@ class ObservedSpace:
         """[grid.shape] uint8: UNKNOWN (0), FREE (1), OCCUPIED (2)."""
         return self._cell_state(self.hit_count, self.free_count)
 
+    def state_at(self, idx: np.ndarray) -> np.ndarray:
+        """[M] uint8 state of the cells at vertex indices idx [M, 3] (inside the grid), without
+        the whole grid's `state`."""
+        i, j, k = np.asarray(idx, dtype=np.int64).reshape(-1, 3).T
+        return self._cell_state(self.hit_count[i, j, k], self.free_count[i, j, k])
+
     def _cell_state(self, hits: np.ndarray, passes: np.ndarray) -> np.ndarray:
         """UNKNOWN / FREE / OCCUPIED (uint8) per cell from its ray counts (same shapes)."""
         out = np.where(passes > 0, FREE, UNKNOWN).astype(np.uint8)

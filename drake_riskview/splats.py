@@ -141,6 +141,10 @@ class GaussianMap:
     def _prior_width(self, key: str) -> int:
         return {"means": 3, "opacities": 1, "colors": 3, "log_scales": self.log_scales.shape[1]}[key]
 
+    def parameters_per_splat(self, keys) -> int:
+        """How many scalar parameters one splat has in the blocks `keys` (e.g. fisher.PARAM_SETS)."""
+        return sum(self._prior_width(k) for k in keys)
+
     def _zero_prior(self) -> dict[str, torch.Tensor]:
         n = self.means.shape[0]
         return {k: self.means.new_zeros(n, self._prior_width(k)) for k in PRIOR_KEYS}
