@@ -30,6 +30,7 @@ class BaseMotionState:
     captures_requested: int = 0
     last_capture_time: float = 0.0  # seconds
     nbv_request: tuple | None = None  # (plan_id, k, captures_requested) while WAIT_NBV
+    forward_taken: bool = False  # loop.capture_forward: waypoint k's forward view is done
 
     def __deepcopy__(self, memo):
         return dataclasses.replace(self, pose=self.pose.copy())
@@ -103,12 +104,26 @@ def _drive(s: BaseMotionState, time_s: float, dt: float, map_captures: int, robo
         s.nbv_request = (s.plan.plan_id, s.k, s.captures_requested)
 
 
-def _next_waypoint(s: BaseMotionState, map_captures: int) -> None:
-    """WAIT_CAPTURE: once the map holds every capture, go on to the next waypoint / yaw, or
-    report the plan done and go IDLE."""
-    if map_captures < s.captures_requested:
+def _forward_view(s: BaseMotionState, loop: LoopConfig) -> bool:
+    """After waypoint k's NBV capture with ``loop.capture_forward``: turn to the forward view
+    (its nominal heading) unless the base already looks there; True when a turn is started."""
+    if not loop.capture_forward or s.plan.kind != PlanKind.PATH or s.forward_taken:
+        return False
+    s.forward_taken = True
+    yaw = nominal_view_yaw(s.plan.path, s.k)
+    if abs(wrap_angle(yaw - float(s.pose[2]))) <= loop.yaw_tolerance:
+        return False
+    s.mode, s.target_yaw = BaseMode.TURN, yaw
+    return True
+
+
+def _next_waypoint(s: BaseMotionState, map_captures: int, loop: LoopConfig) -> None:
+    """WAIT_CAPTURE: once the map holds every capture, take the forward view if due, else go on
+    to the next waypoint / yaw, or report the plan done and go IDLE."""
+    if map_captures < s.captures_requested or _forward_view(s, loop):
         return
     p = s.plan
+    s.forward_taken = False
     s.k += 1
     n = len(p.yaws) if p.kind == PlanKind.LOOK else len(p.path)
     if s.k >= n:
@@ -134,7 +149,8 @@ def base_motion_step(
 
     PATH plans: for each local waypoint r^k drive there in a straight line at `robot.speed`
     (turning toward the direction of travel at `robot.yaw_rate`), ask for the NBV yaw of r^k,
-    turn to it, ask for a capture and wait until the map has it. LOOK plans: turn to each yaw
+    turn to it, ask for a capture and wait until the map has it (with ``loop.capture_forward``
+    then turn to the forward view and capture it too). LOOK plans: turn to each yaw
     and capture. When a plan is done, `done_plan_id` reports it and the base waits IDLE. The
     view yaw always comes from the NBV selector (the nominal-view baseline answers with
     `nominal_view_yaw`)."""
@@ -154,5 +170,5 @@ def base_motion_step(
             s.last_capture_time = time_s
             s.mode = BaseMode.WAIT_CAPTURE
     else:
-        _next_waypoint(s, map_captures)
+        _next_waypoint(s, map_captures, loop)
     return s

@@ -407,6 +407,10 @@ class LoopConfig:
     # Extra keyframes while driving between local waypoints, every capture_period (costs mapping
     # time; the loop always captures at each local waypoint after turning to its NBV yaw).
     capture_while_driving: bool = False
+    # At each local waypoint, after the NBV view, also turn to the forward view (the nominal
+    # heading along the path, `base_motion.nominal_view_yaw`) and capture it, unless the NBV view
+    # already is it (within yaw_tolerance): the NBV's view plus the one nominal heading takes.
+    capture_forward: bool = False
     waypoint_tolerance: float = 0.05  # metres: a local waypoint counts as reached
     yaw_tolerance: float = 0.02  # radians: a view yaw counts as reached
     seed_views: int = 6  # look-around yaws captured at the start so the safe set is not empty

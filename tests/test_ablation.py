@@ -265,6 +265,26 @@ def test_claim_verdicts_from_paired_seeds():
     assert "Deterministic in: s (default)" in md and "(primary)" in md
 
 
+def test_capture_policies_are_judged_against_nominal_heading_that_captures_the_same_way():
+    seeds = [0, 1, 2]
+    cells = [_cell("ours", seeds, gt_surface_missed_frac=[0.3, 0.3, 0.3]),
+             _cell("nominal", seeds, gt_surface_missed_frac=[0.5, 0.52, 0.51], wall_time_s=[10.0, 11.0, 12.0]),
+             _cell("ours_forward", seeds, gt_surface_missed_frac=[0.40, 0.42, 0.42],
+                   wall_time_s=[12.0, 14.0, 15.0]),
+             _cell("ours_drive", seeds, gt_surface_missed_frac=[0.2, 0.2, 0.2]),
+             _cell("ours_coverage", seeds)]  # its endpoints are missing: rows with n = 0
+    rows = {r["claim"]: r for r in C.claim_rows(cells)}
+    fwd = rows["ours_forward better than nominal: surface missed near the path"]
+    assert fwd["primary"] and fwd["mean"] == pytest.approx(-0.0967, abs=1e-4) and fwd["verdict"] == "holds"
+    assert fwd["quantity"].endswith("ours_forward − nominal")
+    assert rows["ours_forward costs more time than nominal"]["mean"] == pytest.approx(8.0 / 3)
+    # ours_drive's baseline, nominal_drive, did not run: no claim; ours_coverage's rows say n/a
+    assert not any(k.startswith("ours_drive") for k in rows)
+    assert rows["ours_coverage better than nominal: false-safe cells"]["verdict"] == "not shown"
+    md = C.claims_markdown(cells, title="t")
+    assert "**ours_forward better than nominal: surface missed near the path.**" in md
+
+
 def test_holm_against_a_worked_example_and_a_family_of_cells():
     # p = 0.01, 0.04, 0.03, 0.005 (m = 4): sorted 0.005·4 = 0.02, 0.01·3 = 0.03, 0.03·2 = 0.06,
     # 0.04·1 = 0.04 -> max(0.06, 0.04) = 0.06; rejected at 0.05: the first and the last.

@@ -171,6 +171,34 @@ def test_base_motion_drives_at_speed_asks_for_the_view_and_captures():
     assert _motion(s, plan, captures=1).mode == BaseMode.IDLE  # a done plan is not taken again
 
 
+def _through_waypoint(s, plan, yaw, loop):
+    """Drive to the plan's current waypoint, answer its NBV with `yaw` and run until the base
+    has moved on; -> (state, the yaws of the captures taken on the way)."""
+    k, taken = s.k, []
+    nbv = NbvYaws(plan.plan_id, np.full(len(plan.path), yaw), np.zeros(len(plan.path)), np.zeros(len(plan.path)))
+    while s.mode != BaseMode.IDLE and (s.k == k):
+        before = s.captures_requested
+        s = _motion(s, plan, nbv, captures=s.captures_requested, loop=loop)
+        if s.captures_requested > before:
+            taken.append(float(s.pose[2]))
+    return s, taken
+
+
+@pytest.mark.parametrize("forward", [False, True])
+def test_capture_forward_adds_the_forward_view_after_the_nbv_view(forward):
+    plan = PlanSnapshot(plan_id=1, kind=PlanKind.PATH, path=np.array([[1.0, 0.0], [1.0, 1.0]]))
+    loop = LoopConfig(capture_forward=forward)
+    s = _motion(BaseMotionState(pose=np.zeros(3)), plan, loop=loop)
+    s, taken = _through_waypoint(s, plan, -1.0, loop)  # NBV looks away from the next leg (+y)
+    want = [-1.0, math.pi / 2] if forward else [-1.0]
+    np.testing.assert_allclose(taken, want, atol=LoopConfig().yaw_tolerance)
+    assert s.k == 1 and s.mode == BaseMode.DRIVE and not s.forward_taken
+    # At the last waypoint the NBV view already is the forward one (the arriving heading): one capture.
+    s, taken = _through_waypoint(s, plan, math.pi / 2, loop)
+    np.testing.assert_allclose(taken, [math.pi / 2], atol=LoopConfig().yaw_tolerance)
+    assert s.mode == BaseMode.IDLE and s.done_plan_id == 1
+
+
 def test_nominal_view_heads_along_the_path_and_look_plans_turn_first():
     path = np.array([[0.0, 0.0], [0.0, 1.0]])
     assert nominal_heading(path, 0, 0.7) == pytest.approx(math.pi / 2)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from drake_riskview.evaluation.ablation import interval_text, radii_of
 from drake_riskview.evaluation.stats import CI_LEVEL, holm, paired_test
 from drake_riskview.evaluation.tables import markdown_table
-from drake_riskview.evaluation.variants import Variant
+from drake_riskview.evaluation.variants import BASELINE, Variant
 
 ALPHA = 1.0 - CI_LEVEL  # the family-wise error rate of each claim
 
@@ -34,9 +34,9 @@ class Verdict(enum.Enum):
 
 @dataclass(frozen=True)
 class Claim:
-    """A claim: `metric` of "ours" (``versus`` None), or ours' `metric` minus `versus`'s
-    `metric_b` per seed; `direction` +1 when the claim says the quantity is positive, −1 when
-    negative; `primary`: a declared primary endpoint."""
+    """A claim: `metric` of `subject` (``versus`` None), or the subject's `metric` minus
+    `versus`'s `metric_b` per seed; `direction` +1 when the claim says the quantity is positive,
+    −1 when negative; `primary`: a declared primary endpoint."""
 
     name: str
     label: str
@@ -45,6 +45,14 @@ class Claim:
     metric_b: str = ""
     direction: int = 1
     primary: bool = False
+    subject: Variant = Variant.OURS
+
+
+PRIMARY = (  # the declared primary endpoints (docs/ablation.md): (name, label, metric), lower is better
+    ("surface missed near the path", "true surface missed (fraction)", "gt_surface_missed_frac"),
+    ("false-safe cells", "false-safe rate", "gt_false_safe_rate"),
+    ("risk error near the path", "risk error, mean abs(α − true clearance) (m)", "gt_alpha_mae_m"),
+)
 
 
 def _nbv(name: str, label: str, metric: str, direction: int, primary: bool = False) -> Claim:
@@ -52,13 +60,28 @@ def _nbv(name: str, label: str, metric: str, direction: int, primary: bool = Fal
                  metric, direction, primary)
 
 
-def claims(radii: list[str]) -> list[Claim]:
+def policy_claims(variants) -> list[Claim]:
+    """For each NBV variant other than ours among `variants` (names) whose baseline
+    (`variants.BASELINE`) is there too: the primary endpoints and the wall time against it."""
+    present = set(variants)
+    out = []
+    for v, base in BASELINE.items():
+        if v is Variant.OURS or v.value not in present or base.value not in present:
+            continue
+        vs = f"{v.value} − {base.value}"
+        out += [Claim(f"{v.value} better than {base.value}: {name}", f"{label}, {vs}", metric, base,
+                      metric, -1, True, v) for name, label, metric in PRIMARY]
+        out.append(Claim(f"{v.value} costs more time than {base.value}", f"wall time (s), {vs}",
+                         "wall_time_s", base, "wall_time_s", 1, False, v))
+    return out
+
+
+def claims(radii: list[str], variants=()) -> list[Claim]:
     """The claims; the quality claims at the smallest and largest corridor radius of `radii`
-    (metres, as the summary's keys)."""
+    (metres, as the summary's keys); the capture-policy and objective claims of `variants`
+    (`policy_claims`)."""
     out = [
-        _nbv("surface missed near the path", "true surface missed (fraction)", "gt_surface_missed_frac", -1, True),
-        _nbv("false-safe cells", "false-safe rate", "gt_false_safe_rate", -1, True),
-        _nbv("risk error near the path", "risk error, mean abs(α − true clearance) (m)", "gt_alpha_mae_m", -1, True),
+        *(_nbv(name, label, metric, -1, True) for name, label, metric in PRIMARY),
         _nbv("floaters", "floater fraction", "gt_floater_frac", -1),
         _nbv("clearance", "true min clearance (m)", "true_min_clearance_m", 1),
         _nbv("regret", "length vs the oracle (%)", "regret_length_pct", -1),
@@ -72,7 +95,7 @@ def claims(radii: list[str]) -> list[Claim]:
     if near is not None and far != near:
         out.append(Claim("quality falls with R", f"PSNR R={near} m − R={far} m, ours (dB)",
                          f"psnr_R{near}", Variant.OURS, f"psnr_R{far}"))
-    return out
+    return out + policy_claims(variants)
 
 
 def _seed_values(row: dict, metric: str) -> dict[int, float]:
@@ -106,7 +129,7 @@ def verdict(row: dict, direction: int) -> Verdict:
 
 def _family(claim: Claim, cells: list[dict]) -> list[dict]:
     """The rows of one claim, one per (scene, preset) that has the runs it compares."""
-    ours, other = _rows(cells, Variant.OURS), _rows(cells, claim.versus or Variant.OURS)
+    ours, other = _rows(cells, claim.subject), _rows(cells, claim.versus or claim.subject)
     keys = [k for k in ours if k in other]
     values = [_claim_values(claim, ours[k], other[k]) for k in keys]
     tests = [paired_test(v, alpha=ALPHA, family=len(keys)) for v in values]
@@ -121,7 +144,12 @@ def _family(claim: Claim, cells: list[dict]) -> list[dict]:
 
 def claim_rows(cells: list[dict]) -> list[dict]:
     """One row per (claim, scene, preset) where the "ours" runs (and the compared variant) exist."""
-    return [row for claim in claims(radii_of(cells)) for row in _family(claim, cells)]
+    return [row for claim in all_claims(cells) for row in _family(claim, cells)]
+
+
+def all_claims(cells: list[dict]) -> list[Claim]:
+    """The claims the summary's cells can answer (their radii and variants)."""
+    return claims(radii_of(cells), dict.fromkeys(c["variant"] for c in cells))
 
 
 def _paragraph(claim: str, rows: list[dict]) -> str:
@@ -156,7 +184,7 @@ def claims_markdown(cells: list[dict], *, title: str) -> str:
     rows = claim_rows(cells)
     lines = [f"# Claims: {title}\n", __doc__.split("\n\n", 1)[1].strip() + "\n",
              markdown_table([_table_row(r) for r in rows])]
-    for claim in dict.fromkeys(c.name for c in claims(radii_of(cells))):
+    for claim in dict.fromkeys(c.name for c in all_claims(cells)):
         sel = [r for r in rows if r["claim"] == claim]
         lines += [_paragraph(claim, sel) if sel else f"**{claim}.** No runs to answer it.", ""]
     return "\n".join(lines)
