@@ -15,6 +15,7 @@ from drake_riskview.evaluation import claims as C
 from drake_riskview.evaluation import evaluate as E
 from drake_riskview.evaluation import cache as K
 from drake_riskview.evaluation import spec as S
+from drake_riskview.evaluation import selection as SEL
 from drake_riskview.evaluation import stats as ST
 from drake_riskview.evaluation import variants as V
 from drake_riskview.evaluation import sweep as W
@@ -285,6 +286,35 @@ def test_capture_policies_are_judged_against_nominal_heading_that_captures_the_s
     assert "**ours_forward better than nominal: surface missed near the path.**" in md
 
 
+def test_the_declared_rule_picks_the_best_eligible_candidate():
+    seeds = [0, 1, 2]
+    base = dict(gt_surface_missed_frac=[0.5, 0.52, 0.51], wall_time_s=[10.0, 10.0, 10.0],
+                gt_alpha_mae_m=[0.1, 0.1, 0.11])
+    cand = {  # (surface missed, wall time): forward helps at +20 %, coverage helps more at +40 %
+        "ours": ([0.5, 0.53, 0.50], [13.0, 13.0, 13.0]),
+        "ours_forward": ([0.40, 0.42, 0.42], [12.0, 12.0, 12.0]),
+        "ours_coverage": ([0.30, 0.31, 0.33], [14.0, 14.0, 14.0]),
+        "ours_coverage_forward": ([0.60, 0.63, 0.62], [11.0, 11.0, 11.0]),  # worse: reversed
+    }
+    cells = []
+    for scene in ("a", "b"):
+        cells.append({**_cell_at(scene, "nominal", seeds, **base), "goal_reached": 3})
+        for v, (miss, wall) in cand.items():
+            cells.append({**_cell_at(scene, v, seeds, gt_surface_missed_frac=miss, wall_time_s=wall,
+                                     gt_alpha_mae_m=base["gt_alpha_mae_m"]), "goal_reached": 3})
+    cells[-1]["goal_reached"] = 2  # ours_coverage_forward misses a goal in scene b
+    rows = {r["variant"]: r for r in SEL.candidates(cells)}
+    assert rows["ours_forward"]["wall_ratio"] == pytest.approx(1.2) and rows["ours_forward"]["eligible"]
+    assert rows["ours_forward"]["held"] == ["a", "b"] and rows["ours_forward"]["score"] == 2
+    assert not rows["ours_coverage"]["eligible"]  # +40 % wall time
+    assert not rows["ours_coverage_forward"]["eligible"] and rows["ours_coverage_forward"]["reversed"] == ["a", "b"]
+    assert not rows["ours"]["eligible"] and rows["ours"]["score"] == 0
+    assert SEL.choose(list(rows.values())) == "ours_forward"
+    assert "**Chosen: `ours_forward`.**" in SEL.selection_markdown(cells)
+    # Nothing eligible: the default stays ours.
+    assert SEL.choose([{**r, "eligible": False} for r in rows.values()]) == "ours"
+
+
 def test_holm_against_a_worked_example_and_a_family_of_cells():
     # p = 0.01, 0.04, 0.03, 0.005 (m = 4): sorted 0.005·4 = 0.02, 0.01·3 = 0.03, 0.03·2 = 0.06,
     # 0.04·1 = 0.04 -> max(0.06, 0.04) = 0.06; rejected at 0.05: the first and the last.
@@ -317,7 +347,7 @@ SHIPPED_RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "resul
 
 @pytest.mark.parametrize("results", [p.parent for p in sorted(SHIPPED_RESULTS.rglob("ablation_runs"))],
                          ids=lambda p: p.name)
-def test_the_shipped_tables_are_the_summary_of_the_shipped_runs(results):
+def test_the_shipped_tables_are_the_summary_of_the_shipped_runs(results, tmp_path):
     """Each shipped ablation (benchmarks/results and its pilot folders) comes with every run record
     its tables were made from: summarising them again gives ablation.json's cells, its tables
     and claims.md exactly."""
@@ -325,9 +355,11 @@ def test_the_shipped_tables_are_the_summary_of_the_shipped_runs(results):
     assert len(records) == sum(c["n_seeds"] + c["n_failed"] for c in shipped["cells"])
     rows = json.loads(json.dumps(json_safe(A.summarize(records))))
     assert rows == shipped["cells"]
-    title, wall = shipped["title"], shipped["wall_time_s"]
-    assert A.markdown_tables(rows, title=title, wall_time_s=wall) == (results / "ablation_tables.md").read_text()
-    assert C.claims_markdown(rows, title=title) == (results / "claims.md").read_text()
+    out = tmp_path / "again"
+    out.mkdir()
+    B.write_summary(rows, out, title=shipped["title"], wall_time_s=shipped["wall_time_s"])
+    for name in ("ablation_tables.md", "claims.md"):
+        assert (out / name).read_text() == (results / name).read_text(), name
 
 
 # ------------------------------------------------------------------------------------------------

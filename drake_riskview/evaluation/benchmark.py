@@ -20,6 +20,7 @@ from drake_riskview.config import BenchmarkSpec
 from drake_riskview.evaluation.ablation import eig_gains_by_scene, markdown_tables, summarize
 from drake_riskview.evaluation.cache import CachedJob
 from drake_riskview.evaluation.claims import claims_markdown
+from drake_riskview.evaluation.selection import selection_markdown
 from drake_riskview.evaluation.records import run_failed
 from drake_riskview.evaluation.spec import make_jobs
 from drake_riskview.evaluation.stats import CI_LEVEL
@@ -119,10 +120,15 @@ def write_ablation(records: list[dict], out_dir, *, title: str, wall_time_s: flo
     """ablation.json, ablation_tables.md, claims.md and eig_gain.png into `out_dir` (atomic);
     `radii` the evaluation's corridor radii (None: those the records hold)."""
     out = Path(out_dir)
-    rows = summarize(records, radii)
-    write_json(out / "ablation.json", json_safe({"title": title, "wall_time_s": wall_time_s,
-                                                 "ci_level": CI_LEVEL, "cells": rows}))
-    write_text(out / "ablation_tables.md", markdown_tables(rows, title=title, wall_time_s=wall_time_s))
-    write_text(out / "claims.md", claims_markdown(rows, title=title))
+    write_summary(summarize(records, radii), out, title=title, wall_time_s=wall_time_s)
     eig_gain_distribution_figure(out / "eig_gain.png", eig_gains_by_scene(records))
     return ["ablation.json", "ablation_tables.md", "claims.md", "eig_gain.png"]
+
+
+def write_summary(rows: list[dict], out_dir: Path, *, title: str, wall_time_s: float | None) -> None:
+    """ablation.json, ablation_tables.md and claims.md (the claims, then the declared choice of
+    the shipped NBV when the summary holds its candidates) of the summary `rows` (atomic)."""
+    write_json(out_dir / "ablation.json", json_safe({"title": title, "wall_time_s": wall_time_s,
+                                                     "ci_level": CI_LEVEL, "cells": rows}))
+    write_text(out_dir / "ablation_tables.md", markdown_tables(rows, title=title, wall_time_s=wall_time_s))
+    write_text(out_dir / "claims.md", claims_markdown(rows, title=title) + selection_markdown(rows))

@@ -137,7 +137,8 @@ def _family(claim: Claim, cells: list[dict]) -> list[dict]:
     rows = []
     for (scene, preset), t, ph in zip(keys, tests, p_holm):
         row = {"claim": claim.name, "scene": scene, "preset": preset, "quantity": claim.label,
-               "primary": claim.primary, "sensing": ours[(scene, preset)].get("sensing"), **t, "p_holm": ph}
+               "primary": claim.primary, "subject": claim.subject.value,
+               "versus": None if claim.versus is None else claim.versus.value, "sensing": ours[(scene, preset)].get("sensing"), **t, "p_holm": ph}
         rows.append({**row, "verdict": verdict(row, claim.direction).value})
     return rows
 
