@@ -12,6 +12,7 @@ The runs' folders (report, figures, map) go to runs/bench_loop/<scenario>/ (git-
 """
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -24,6 +25,7 @@ from _common import write_results
 
 from drake_riskview.config import SCENARIOS_DIR, load_scenario
 from drake_riskview.cores import default_cores
+from drake_riskview.errors import ConfigError
 from drake_riskview.run import run_scenario
 from drake_riskview.robot import X_BC_from_config, pinhole_from_config
 from drake_riskview.scenes import scene_geometry
@@ -35,7 +37,8 @@ KEYS = ("status", "reason", "goal_reached", "collisions", "min_clearance_m", "pa
         "cpu_time_s")
 # key: (scenario file, camera (width, height) or None for the file's own)
 SCENARIOS = {"default": ("default_apartment.yaml", None), "large": ("house_large.yaml", None),
-             "default_160x120": ("default_apartment.yaml", (160, 120))}
+             "default_160x120": ("default_apartment.yaml", (160, 120)),
+             "open_yard": ("open_yard.yaml", None)}
 SHIPPED = ("default", "large")  # the runs the risk-update median and max are taken over
 
 
@@ -80,7 +83,7 @@ def scenarios(args):
         s.loop.seed_views = 4
         return {"default": s}
     out = {}
-    for key in [args.only] if args.only else list(SCENARIOS):
+    for key in args.only or list(SCENARIOS):
         path, camera = SCENARIOS[key]
         out[key] = load_scenario(SCENARIOS_DIR / path)
         if camera is not None:
@@ -92,20 +95,40 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", required=True, help="JSON file to write")
     ap.add_argument("--quick", action="store_true", help="the tiny room at test speed")
-    ap.add_argument("--only", choices=sorted(SCENARIOS), help="run one scenario")
+    ap.add_argument("--only", choices=sorted(SCENARIOS), action="append",
+                    help="run this scenario (repeatable), merging into the --out file's entries")
     args = ap.parse_args()
     root = Path(__file__).resolve().parent.parent / "runs" / "bench_loop"
-    out, risk_all = {"quick": bool(args.quick)}, []
-    for key, scenario in scenarios(args).items():
+    out = previous_results(args.out) if args.only and not args.quick else {}
+    out["quick"], risk_all = bool(args.quick), []
+    ran = scenarios(args)
+    for key, scenario in ran.items():
         res, risk_s = run_one(scenario, root / key)
         out[key] = res
         out[f"{key}_real_time_factor"] = res["real_time_factor"]
         if key in SHIPPED or args.quick:
             risk_all += risk_s
-    if risk_all:
+    if args.quick or set(SHIPPED) <= set(ran):
         out["risk_update_s_median"] = float(np.median(risk_all))
         out["risk_update_s_max"] = float(np.max(risk_all))
     write_results(args.out, out)
+
+
+def previous_results(path: str) -> dict:
+    """The entries of an earlier full (not --quick) run in the JSON file `path`, or {} when
+    there is none; ConfigError when the file is not such a run's results."""
+    p = Path(path)
+    if not p.is_file():
+        return {}
+    try:
+        old = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path} is not JSON ({e}); move it away or run without --only") from None
+    if not isinstance(old, dict) or old.get("quick", True):
+        raise ConfigError(f"{path} holds no full bench_loop run to merge --only into; run without "
+                          f"--only (or with --quick) first")
+    old.pop("_machine", None)
+    return old
 
 
 if __name__ == "__main__":

@@ -122,7 +122,7 @@ class SensingProfile(enum.Enum):
 
 # The choices of the string-valued settings: the one list that validate_scenario and the modules
 # reading each setting check against (`one_of` words the error message).
-SCENE_KINDS = ("apartment", "office", "procedural", "house", "mesh", "sdf")
+SCENE_KINDS = ("apartment", "office", "procedural", "house", "yard", "mesh", "sdf")
 FILE_SCENE_KINDS = ("mesh", "sdf")  # scene kinds read from scene.file
 NBV_PARAM_SETS = ("fast", "full")
 NBV_SOLVERS = ("gradient", "snopt", "ipopt", "nlopt")
@@ -143,8 +143,9 @@ class SceneConfig:
     """Which world to load (scenes.py).
 
     kind: "apartment" (the embedded default), "office" (Drake's quadrotor office + floor),
-      "procedural" (generated from `seed`), "house" (rooms around an open hall), "mesh" (a
-      triangle-mesh file), or "sdf" (any SDFormat/URDF/.dmd.yaml file through Drake's parser).
+      "procedural" (generated from `seed`), "house" (rooms around an open hall), "yard" (an open
+      walled yard with obstacles scattered from `seed`), "mesh" (a triangle-mesh file), or "sdf"
+      (any SDFormat/URDF/.dmd.yaml file through Drake's parser).
     file: model or mesh file for kinds "mesh" and "sdf": a path (relative to the scenario file)
       or a ``package://drake_riskview/...`` URL.
     """
@@ -162,6 +163,10 @@ class SceneConfig:
     # open central hall (metres).
     house_size: float = 32.0
     house_hall: float = 12.0
+    # Yard generator (kind "yard", scenes.yard_boxes): side of the square yard and the pitch of
+    # the lattice its obstacles are scattered on (metres).
+    yard_size: float = 30.0
+    yard_pitch: float = 6.0
     # Evaluation / planning bounds of the world, x-y (metres). Empty = taken from the scene.
     bounds_min: list[float] = field(default_factory=list)
     bounds_max: list[float] = field(default_factory=list)
@@ -846,6 +851,7 @@ POSITIVE_FIELDS = (
     "loop.control_period", "loop.capture_period", "loop.max_sim_time", "loop.goal_tolerance",
     "loop.waypoint_tolerance", "loop.yaw_tolerance", "loop.draw_period", "loop.record_map_every",
     "resources.max_memory_gib", "risk.tile_cells", "scene.house_size", "scene.house_hall",
+    "scene.yard_size", "scene.yard_pitch",
     "ruler.corridor_m", "ruler.surface_tolerance_m", "ruler.surface_samples_per_m2",
     "ruler.max_surface_samples",
     "map_frame.floor_tolerance", "map_frame.max_samples",

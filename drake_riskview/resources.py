@@ -58,7 +58,7 @@ def image_bytes(s) -> float:
 
 def planning_extent(s) -> tuple[np.ndarray, np.ndarray]:
     """(lower [2], upper [2]) metres: the scene's x-y box as far as the scenario tells it
-    (given bounds or procedural / house footprint, always including the reference waypoints)."""
+    (given bounds or procedural / house / yard footprint, always including the reference waypoints)."""
     pts = [np.asarray(w, float)[:2] for w in s.reference_waypoints]
     if s.scene.bounds_min and s.scene.bounds_max:
         pts += [np.asarray(s.scene.bounds_min, float), np.asarray(s.scene.bounds_max, float)]
@@ -66,6 +66,8 @@ def planning_extent(s) -> tuple[np.ndarray, np.ndarray]:
         pts += [np.zeros(2), np.asarray(s.scene.procedural_size, float)]
     elif s.scene.kind == "house":
         pts += [np.zeros(2), np.full(2, float(s.scene.house_size))]
+    elif s.scene.kind == "yard":
+        pts += [np.zeros(2), np.full(2, float(s.scene.yard_size))]
     pts = np.array(pts)
     return pts.min(axis=0), pts.max(axis=0)
 

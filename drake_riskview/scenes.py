@@ -5,12 +5,14 @@ Scene kinds (``SceneConfig.kind``):
   - ``office``: Drake's own ``examples/quadrotor/office.urdf`` with a floor added,
   - ``procedural``: an apartment generated from a seed (rooms, doors, furniture),
   - ``house``: a house of rooms around an open hall (`house_layout`, `house_boxes`),
+  - ``yard``: an open walled yard with obstacles scattered on a lattice, clear of its lanes
+    (`yard_boxes`),
   - ``mesh``: any triangle-mesh file (OBJ/PLY/glTF/STL) placed with a pose and scale; meshes
     without normals are repaired through trimesh into a cached OBJ (Drake refuses OBJs without
     normals),
   - ``sdf``: any SDFormat / URDF / .dmd.yaml file.
 
-Box-built worlds (apartment, procedural, tiny room) are made of textured OBJ boxes: every face is
+Box-built worlds (apartment, procedural, house, yard, tiny room) are made of textured OBJ boxes: every face is
 split into tiles that each map the whole texture, because Drake clamps OBJ texture coordinates
 outside [0, 1] instead of repeating them; photometric mapping needs that texture.
 
@@ -22,6 +24,7 @@ triangulates each shape (`SceneGeometry`).
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import os
 from dataclasses import dataclass, field
@@ -442,6 +445,60 @@ def _house_furniture(layout: HouseLayout) -> list[BoxSpec]:
     return out
 
 
+# The yard's obstacles: (name, extents x, y, z metres, material); several footprints and heights,
+# from a thin pillar to a long low barrier, all above the robot's lowest body height.
+YARD_OBSTACLES: tuple[tuple[str, tuple[float, float, float], str], ...] = (
+    ("pillar_thin", (0.3, 0.3, 2.5), "metal_grey"),
+    ("pillar", (0.6, 0.6, 2.0), "wall_blue"),
+    ("crate", (1.0, 1.0, 0.8), "wood_light"),
+    ("pallets", (1.6, 1.0, 1.2), "wood_dark"),
+    ("barrier", (2.4, 0.5, 0.9), "plastic_yellow"),
+    ("bin", (0.7, 0.5, 1.1), "plastic_purple"),
+    ("block", (1.4, 1.4, 1.6), "fabric_teal"),
+    ("curb", (1.2, 0.8, 0.4), "fabric_red"),
+)
+# metres: every obstacle's footprint stays this far from the yard's lanes (the lines x = k·pitch
+# and y = k·pitch inside it), so a tour along the lanes keeps this clearance by construction.
+YARD_LANE_CLEARANCE = 0.8
+YARD_MAX_YAW = math.pi / 4  # radians: obstacles turn by up to this either way
+
+
+def _half_footprint(size, yaw: float) -> np.ndarray:
+    """Half extents [2] metres (x, y) of the axis-aligned box around a box of extents `size`
+    [>= 2] metres turned by `yaw` radians about +z."""
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    return 0.5 * np.array([c * size[0] + s * size[1], s * size[0] + c * size[1]])
+
+
+def yard_boxes(size: float, pitch: float, seed: int) -> list[BoxSpec]:
+    """An open square yard of `size` metres (floor and perimeter walls) with obstacles scattered
+    on a lattice: each pitch × pitch cell holds one of YARD_OBSTACLES or nothing, turned and
+    offset at random (from `seed`, deterministic) but always YARD_LANE_CLEARANCE from the lanes
+    x, y = k·pitch that bound its cell, so the lanes are a free network to route a tour on."""
+    n = math.floor(size / pitch + 1e-9)
+    if n < 2:
+        raise SceneError(f"scene.yard_size {size} m must hold at least two cells of scene.yard_pitch "
+                         f"{pitch} m; enlarge the yard or lower the pitch")
+    worst = max(float(np.hypot(*e[:2])) / 2 for _, e, _ in YARD_OBSTACLES)
+    if pitch / 2 - YARD_LANE_CLEARANCE < worst:
+        raise SceneError(f"scene.yard_pitch {pitch} m leaves no room for the largest obstacle ({worst:.2f} m "
+                         f"half diagonal) {YARD_LANE_CLEARANCE} m from the lanes; use a pitch of at least "
+                         f"{2 * (worst + YARD_LANE_CLEARANCE):.2f} m")
+    rng = np.random.default_rng(seed)
+    b = [_floor(0, 0, size, size, "floor_tile")]
+    b += _room_walls(0, 0, size, size, WALL_HEIGHT, WALL_THICKNESS, "wall_plaster")
+    for i, j in itertools.product(range(n), range(n)):
+        k = int(rng.integers(len(YARD_OBSTACLES) + 1))  # the last choice: an empty cell
+        yaw, u = float(rng.uniform(-YARD_MAX_YAW, YARD_MAX_YAW)), rng.uniform(-1.0, 1.0, 2)
+        if k == len(YARD_OBSTACLES):
+            continue
+        name, extents, material = YARD_OBSTACLES[k]
+        room = pitch / 2 - YARD_LANE_CLEARANCE - _half_footprint(extents, yaw)  # [2] >= 0
+        cx, cy = (np.array([i, j]) + 0.5) * pitch + u * room
+        b.append(_block(f"yard_{name}_{i}_{j}", float(cx), float(cy), *extents, material, yaw=yaw))
+    return b
+
+
 # ------------------------------------------------------------------------------------------------
 # Meshes
 # ------------------------------------------------------------------------------------------------
@@ -535,6 +592,8 @@ def scene_model_files(scenario: Scenario) -> list[Path]:
         return [cached_box_world("procedural", f"seed{sc.seed}_", boxes)]
     if sc.kind == "house":
         return [cached_box_world("house", "", house_boxes(house_layout(sc.house_size, sc.house_hall)))]
+    if sc.kind == "yard":
+        return [cached_box_world("yard", f"seed{sc.seed}_", yard_boxes(sc.yard_size, sc.yard_pitch, sc.seed))]
     if sc.kind in FILE_SCENE_KINDS:
         path = resolve_path(scenario, sc.file)
         if not path.is_file():
