@@ -367,6 +367,12 @@ CASES = [
          "room.obj has 1 vertices with NaN/inf coordinates"),
     Case("a `.dmd.yaml` scene file with YAML aliases", _aliased_directives, ConfigError,
          "YAML anchors and aliases (&name, *name) are not accepted (line 2)"),
+    Case("`scene: {kind: yard, yard_pitch: 4}` (too tight for the largest obstacle beside the lanes)",
+         lambda tmp: scenes.scene_model_files(load_scenario(data=WAYPOINTS + "scene: {kind: yard, yard_pitch: 4}")),
+         SceneError, "use a pitch of at least 4.05 m"),
+    Case("`scene: {kind: yard, yard_size: 10}` (under two cells of the 6 m pitch)",
+         lambda tmp: scenes.scene_model_files(load_scenario(data=WAYPOINTS + "scene: {kind: yard, yard_size: 10}")),
+         SceneError, "must hold at least two cells"),
     # -- avar --------------------------------------------------------------------------------
     Case("`avar_point_splats` with σ = −0.1",
          lambda tmp: avar.avar_point_splats(np.zeros((1, 3)), np.ones((1, 3)), [[-0.1]], 0.05),

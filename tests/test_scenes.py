@@ -17,7 +17,8 @@ SHIPPED = sorted(SCENARIOS_DIR.glob("*.yaml"))
 
 def test_the_expected_scenarios_are_shipped():
     names = {p.stem for p in SHIPPED}
-    assert {"default_apartment", "office", "procedural", "mesh_room", "tiny_room"} <= names
+    assert {"default_apartment", "house_large", "office", "open_yard", "procedural", "mesh_room",
+            "tiny_room"} <= names
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
@@ -200,6 +201,16 @@ def test_house_layout_has_the_size_rooms_and_open_hall():
         scenes.house_layout(size=16.0, hall=12.0)
 
 
+def _box_parts(boxes) -> list:
+    """(vertices [8, 3] metres W, faces [12, 3]) of each `scenes.BoxSpec`, turned by its yaw."""
+    parts = []
+    for b in boxes:
+        X = trimesh.transformations.compose_matrix(angles=(0.0, 0.0, b.yaw), translate=b.center)
+        m = trimesh.creation.box(extents=b.size, transform=X)
+        parts.append((m.vertices, m.faces))
+    return parts
+
+
 def test_house_large_reference_path_is_long_crosses_the_hall_and_is_feasible():
     from drake_riskview.groundtruth import check_scenario, shortest_path
 
@@ -216,11 +227,7 @@ def test_house_large_reference_path_is_long_crosses_the_hall_and_is_feasible():
     assert len(through) >= 6
     # Ground truth from the boxes' own triangles (no Drake parse): every segment is feasible for
     # the robot's body, on a coarse grid to keep the test fast.
-    parts = []
-    for b in scenes.house_boxes(layout):
-        m = trimesh.creation.box(extents=b.size, transform=trimesh.transformations.translation_matrix(b.center))
-        parts.append((m.vertices, m.faces))
-    gt = GroundTruth(parts, layout.footprint[:2], layout.footprint[2:])
+    gt = GroundTruth(_box_parts(scenes.house_boxes(layout)), layout.footprint[:2], layout.footprint[2:])
     r = s.robot
     sgt = check_scenario(gt, w[[0, -1]], radius=r.radius, z_min=r.body_z_min, z_max=r.body_z_max,
                          spacing=0.1, dz=0.1)
@@ -228,3 +235,58 @@ def test_house_large_reference_path_is_long_crosses_the_hall_and_is_feasible():
         sp = shortest_path(sgt.grid, sgt.occupied, a, b)
         assert sp is not None and sp.length < 1.6 * np.linalg.norm(b - a) + 1.0
 
+
+
+def _footprint_corners(b) -> np.ndarray:
+    """The four x-y corners [4, 2] metres of a `scenes.BoxSpec` turned by its yaw."""
+    c, s = np.cos(b.yaw), np.sin(b.yaw)
+    half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * np.divide(b.size[:2], 2)
+    return half @ np.array([[c, s], [-s, c]]) + np.asarray(b.center[:2])
+
+
+def test_yard_is_deterministic_varied_and_keeps_its_lanes_clear():
+    a, again, other = (scenes.yard_boxes(30.0, 6.0, seed) for seed in (0, 0, 1))
+    assert a == again and a != other
+    obstacles = [b for b in a if b.name.startswith("yard_")]
+    kinds = {b.name.split("_")[1] for b in obstacles}
+    assert len(kinds) >= 5 and 15 <= len(obstacles) < 25  # several kinds, some cells left empty
+    assert len({b.size for b in obstacles}) >= 5 and len({round(b.yaw, 6) for b in obstacles}) > 10
+    for b in obstacles:  # inside its own cell, YARD_LANE_CLEARANCE from the lanes that bound it
+        i, j = (int(v) for v in b.name.split("_")[-2:])
+        corners = _footprint_corners(b)
+        lo, hi = np.array([i, j]) * 6.0, np.array([i + 1, j + 1]) * 6.0
+        assert np.all(corners >= lo + scenes.YARD_LANE_CLEARANCE - 1e-9), b.name
+        assert np.all(corners <= hi - scenes.YARD_LANE_CLEARANCE + 1e-9), b.name
+
+
+def test_open_yard_is_open_its_tour_is_long_clear_and_feasible_through_every_waypoint():
+    """The shipped open_yard: >= 25 x 25 m of floor inside walls as far apart, a reference tour
+    of >= 60 m whose waypoints all have body clearance, that runs within 1.2 m of obstacles on
+    several segments and through one on another, and a ground-truth path through every
+    waypoint in order (on the boxes' own triangles: no Drake parse)."""
+    from drake_riskview.paths import path_length
+    from drake_riskview.report import scene_truth
+    from drake_riskview.ruler import shortest_via_waypoints
+
+    s = load_scenario("open_yard")
+    sc, r = s.scene, s.robot
+    boxes = scenes.yard_boxes(sc.yard_size, sc.yard_pitch, sc.seed)
+    (floor,) = [b for b in boxes if b.name == "floor"]
+    walls = {b.name: b for b in boxes if b.name.startswith("wall")}
+    assert min(floor.size[:2]) >= 25.0
+    assert walls["wall_e"].center[0] - walls["wall_w"].center[0] >= 25.0 + scenes.WALL_THICKNESS
+    assert walls["wall_n"].center[1] - walls["wall_s"].center[1] >= 25.0 + scenes.WALL_THICKNESS
+    w = np.asarray(s.reference_waypoints, float)
+    assert path_length(w) >= 60.0
+    geometry = scenes.SceneGeometry(_box_parts(boxes), np.zeros(2), np.full(2, sc.yard_size))
+    truth = scene_truth(s, geometry)
+    assert not truth.errors
+    assert np.all(truth.clearance_fn(w) > r.radius)
+    along = [truth.clearance_fn(a + np.linspace(0.0, 1.0, 100)[:, None] * (b - a)).min()
+             for a, b in itertools.pairwise(w)]
+    assert sum(c < 1.2 for c in along) >= 5 and min(along) <= r.radius
+    via = shortest_via_waypoints(truth, s, notes := [])
+    assert not notes
+    for p in w:  # through every waypoint, in order
+        assert np.min(np.linalg.norm(via - p, axis=1)) < 1e-9
+    assert path_length(w) - 1e-9 <= path_length(via) <= 1.1 * path_length(w)

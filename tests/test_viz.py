@@ -364,7 +364,7 @@ def _floor_seen(geometry, origins, points):
 
 
 @pytest.mark.parametrize("name", ["default_apartment", "house_large", "mesh_room", "office",
-                                  "procedural", "tiny_room"])
+                                  "open_yard", "procedural", "tiny_room"])
 def test_overview_shows_the_floor_of_every_shipped_scenario(name):
     """The live view's and the recording's opening camera (from `SceneGeometry.box`) is above
     the scene and inside its walls, and sees the start, the goal and at least 80 % of the floor
