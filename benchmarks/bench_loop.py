@@ -1,12 +1,17 @@
-"""Closed-loop runs (Algorithm 1, `run.run_scenario`) of the default apartment and of house_large
-with the shipped defaults: the real-time factor (simulated time / wall time of the simulation
-itself: set-up, ground truth and the report excluded), every risk update's wall time (median and
-max over both runs), per-stage means (mapping and observed space per keyframe, NBV per view,
-risk field, planning), the run's outcome (goal, collisions, path length, AV@R safety, EIG gain)
-and the machine's load average. ``--quick``: the tiny room at test-speed settings instead.
-``--only NAME``: one of the scenarios. `default_160x120` is the default apartment with a 160 × 120
-camera (the shipped scenarios use 128 × 96): its per-stage means are the ones the stage targets
-name; its risk updates are reported in its own entry, not in the two runs' median and max.
+"""Closed-loop runs (Algorithm 1, `run.run_scenario`) of the default apartment, house_large and
+open_yard with the shipped defaults: the real-time factor (simulated time / wall time of the
+simulation itself: set-up, ground truth and the report excluded), every risk update's wall time
+(median and max over the default apartment's and house_large's runs), per-stage means (mapping
+and observed space per keyframe, NBV per view, risk field, planning), the run's outcome (goal,
+collisions, path length, AV@R safety, EIG gain) and the machine's load average. ``--quick``: the
+tiny room at test-speed settings instead. `default_160x120` is the default apartment with a
+160 × 120 camera (the shipped scenarios use 128 × 96): its per-stage means are the ones the stage
+targets name. It and open_yard report their risk updates in their own entries only.
+
+``--only NAME`` (repeatable) runs those scenarios and merges their entries into the --out file's
+existing ones, so one scenario can be re-measured without re-running the others; the risk-update
+median and max are rewritten only when every run they are taken over ran (`_machine` then
+describes the latest invocation; each entry keeps its own load averages).
 
 The runs' folders (report, figures, map) go to runs/bench_loop/<scenario>/ (git-ignored).
 """
