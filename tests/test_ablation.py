@@ -266,6 +266,14 @@ def test_claim_verdicts_from_paired_seeds():
     assert "Deterministic in: s (default)" in md and "(primary)" in md
 
 
+@pytest.mark.parametrize("path", sorted(S.BENCHMARKS_DIR.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_spec_makes_its_jobs(path, tmp_path):
+    """Every shipped spec loads and each of its jobs gets a scenario (no job starts with an
+    error): a spec naming a missing scene, variant or preset fails here, not hours into a sweep."""
+    jobs = S.make_jobs(S.load_spec(path), tmp_path)
+    assert jobs and not [j.error for j in jobs if j.error]
+
+
 def test_capture_policies_are_judged_against_nominal_heading_that_captures_the_same_way():
     seeds = [0, 1, 2]
     cells = [_cell("ours", seeds, gt_surface_missed_frac=[0.3, 0.3, 0.3]),
