@@ -13,13 +13,22 @@ import numpy as np
 
 from drake_riskview.camera import wrap_angle
 from drake_riskview.config import LoopConfig, RobotConfig
-from drake_riskview.protocol import BaseMode, NbvYaws, PlanKind, PlanSnapshot
+from drake_riskview.protocol import (
+    SEED_REASON,
+    BaseMode,
+    CaptureKind,
+    CaptureRecord,
+    NbvYaws,
+    PlanKind,
+    PlanSnapshot,
+)
 
 
 @dataclass
 class BaseMotionState:
     """The base's memory; `captures_requested` and `nbv_request` are its requests to the mapper
-    and the NBV selector, `done_plan_id` its answer to the supervisor."""
+    and the NBV selector, `done_plan_id` its answer to the supervisor; `capture_log` one
+    `CaptureRecord` per capture request (the report's keyframes.csv)."""
 
     pose: np.ndarray  # [3] x, y (metres), yaw (radians)
     mode: BaseMode = BaseMode.IDLE
@@ -31,6 +40,7 @@ class BaseMotionState:
     last_capture_time: float = 0.0  # seconds
     nbv_request: tuple | None = None  # (plan_id, k, captures_requested) while WAIT_NBV
     forward_taken: bool = False  # loop.capture_forward: waypoint k's forward view is done
+    capture_log: tuple = ()
 
     def __deepcopy__(self, memo):
         return dataclasses.replace(self, pose=self.pose.copy())
@@ -68,6 +78,22 @@ def nominal_view_yaw(path: np.ndarray, k: int) -> float:
     return nominal_heading(path, k, incoming_yaw(path, k))
 
 
+def _request_capture(s: BaseMotionState, time_s: float, kind: CaptureKind, target_yaw: float) -> None:
+    """Ask the mapper for one more keyframe (`captures_requested` + 1) and log why. Mutates s."""
+    s.captures_requested += 1
+    s.last_capture_time = time_s
+    s.capture_log = s.capture_log + (CaptureRecord(s.captures_requested, kind, s.plan, s.k, float(target_yaw)),)
+
+
+def _view_kind(s: BaseMotionState) -> CaptureKind:
+    """The kind of the capture at the end of a turn: a local waypoint's view (its NBV view, or
+    the forward view after it), or a yaw of a look-around (the seed one at the start, or an
+    exploration's)."""
+    if s.plan.kind == PlanKind.PATH:
+        return CaptureKind.FORWARD if s.forward_taken else CaptureKind.WAYPOINT
+    return CaptureKind.SEED if s.plan.reason == SEED_REASON else CaptureKind.LOOK
+
+
 def _start_plan(s: BaseMotionState, plan: PlanSnapshot | None) -> None:
     """IDLE: take a plan newer than the last one done."""
     if plan is None or plan.plan_id <= s.done_plan_id or (
@@ -96,8 +122,7 @@ def _drive(s: BaseMotionState, time_s: float, dt: float, map_captures: int, robo
         if (loop.capture_while_driving and loop.capture_period > 0
                 and time_s - s.last_capture_time >= loop.capture_period
                 and map_captures >= s.captures_requested):
-            s.captures_requested += 1
-            s.last_capture_time = time_s
+            _request_capture(s, time_s, CaptureKind.DRIVE, math.nan)
     if dist - min(dist, robot.speed * dt) <= loop.waypoint_tolerance:
         s.pose = np.array([target[0], target[1], yaw])
         s.mode = BaseMode.WAIT_NBV
@@ -166,8 +191,7 @@ def base_motion_step(
     elif s.mode == BaseMode.TURN:
         s.pose[2] = turn_toward(float(s.pose[2]), s.target_yaw, robot.yaw_rate * dt)
         if abs(wrap_angle(s.target_yaw - s.pose[2])) <= loop.yaw_tolerance:
-            s.captures_requested += 1
-            s.last_capture_time = time_s
+            _request_capture(s, time_s, _view_kind(s), s.target_yaw)
             s.mode = BaseMode.WAIT_CAPTURE
     else:
         _next_waypoint(s, map_captures, loop)

@@ -423,7 +423,7 @@ def cmd_benchmark(args) -> int:
     log.info("%d runs, %d not reaching the goal or with errors; tables in %s",
              len(res["records"]), n_fail, out_dir)
     print(out_dir.resolve())
-    return benchmark_exit_code(res["records"])
+    return benchmark_exit_code(res["records"] + res["diagnosis"])
 
 
 def cmd_status(args) -> int:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ import torch
 from drake_riskview.config import MaskOn, NbvObjective, Scenario, safe_threshold, sensor_model
 from drake_riskview.coverage import UnseenCells, unseen_cells
 from drake_riskview.eig import proximity_weights
+from drake_riskview.errors import EmptyFrameError
 from drake_riskview.fisher import PARAM_SETS
 from drake_riskview.grid import GridSpec
 from drake_riskview.mapping import SplatMapper
@@ -170,6 +172,32 @@ def make_mapping_core(scenario: Scenario, camera, grid3: GridSpec):
                            [x + r, y + r, scenario.robot.body_z_max])
     prior_camera = candidate_camera(camera, scenario.nbv)  # the prior at the candidates' resolution
     return SplatMapper(camera, scenario.mapping, scenario.render, prior_camera=prior_camera), observed
+
+
+def add_capture(handle: MapHandle, rgb: np.ndarray, depth: np.ndarray, X_WC: np.ndarray, *,
+                capture: int, time_s: float, camera, sense=None) -> None:
+    """Fold capture number `capture` into the map of `handle` (the mapper's one rule, also the
+    replay's, evaluation/replay.py): the frames the sensor reports (`sense`: None, or
+    (rgb, depth, capture) -> (rgb, depth), `sensing.RgbdNoise`) go to the mapping core and the
+    observed space at X_WC [4, 4] (the pose the mapper assigns to the frame; camera the
+    images' `PinholeCamera`), a keyframe record is kept and the counters advance. A frame with
+    no valid depth (facing open space beyond z_far) maps nothing but still counts.
+    rgb [H, W, 3] in [0, 1]; depth [H, W] metres; time_s the simulated time (s)."""
+    if sense is not None:
+        rgb, depth = sense(rgb, depth, capture)
+    t0 = time.perf_counter()
+    try:
+        stats = handle.core.add_keyframe(rgb, depth, X_WC)
+    except EmptyFrameError as e:
+        stats = {"skipped": str(e)}
+    handle.timer.add("mapping", time.perf_counter() - t0)
+    if handle.observed is not None:
+        t0 = time.perf_counter()
+        handle.observed.integrate(depth, camera, X_WC)
+        handle.timer.add("observed_space", time.perf_counter() - t0)
+    handle.keyframes.append({"time": float(time_s), "capture": int(capture), "X_WC": X_WC, "stats": stats})
+    handle.capture_count = int(capture)
+    handle.version += 1
 
 
 def compute_risk(handle: MapHandle, previous: RiskSnapshot | None = None,

@@ -26,7 +26,7 @@ from drake_riskview.config import Scenario, dump_scenario
 from drake_riskview.console import ProgressBar
 from drake_riskview.cores import LoopCores, default_cores
 from drake_riskview.errors import OutputWriteError, RiskviewError
-from drake_riskview.protocol import MapHandle, NbvRecord, StageTimer
+from drake_riskview.protocol import CaptureRecord, MapHandle, NbvRecord, StageTimer
 from drake_riskview.robot import X_BC_from_config, pinhole_from_config
 from drake_riskview.runfolder import record_failure, write_status
 from drake_riskview.scenes import SceneGeometry, scene_geometry
@@ -48,8 +48,9 @@ class RunResult:
     executed: [T, 4] t (s), x, y (metres), yaw (radians) of the base, its true pose; estimated:
     the same rows for the base's pose estimate (None when the odometry is exact); handle: the
     final map (None when the loop never started); supervisor: the planner's final state; nbv_records:
-    every NBV decision; geometry: the scene's geometry (None when it failed); status: the run's
-    status, updated by the report."""
+    every NBV decision; captures: every capture request of the base (`CaptureRecord`, the
+    report's keyframes.csv); geometry: the scene's geometry (None when it failed); status: the
+    run's status, updated by the report."""
 
     scenario: Scenario
     status: RunStatus
@@ -65,6 +66,7 @@ class RunResult:
     drawer: viz.LiveDrawer | None = None
     meshcat: Meshcat | None = None
     estimated: np.ndarray | None = None
+    captures: tuple[CaptureRecord, ...] = ()
 
     @property
     def gmap(self):
@@ -157,8 +159,9 @@ def _simulate(sim, parts, scenario: Scenario, out: Path, status: RunStatus, *, t
 
 
 def _read_result(result: RunResult, parts, sim) -> None:
-    """Read the executed path, the map, the supervisor's state and the NBV records from the
-    finished simulation into `result` (once; the report reads nothing else from Drake)."""
+    """Read the executed path, the map, the supervisor's state, the NBV records and the capture
+    requests from the finished simulation into `result` (once; the report reads nothing else
+    from Drake)."""
     s = parts.systems
     ctx = sim.get_context()
     log = parts.pose_logger.FindLog(ctx)
@@ -170,6 +173,7 @@ def _read_result(result: RunResult, parts, sim) -> None:
     result.handle = s.mapper.handle(s.mapper.GetMyContextFromRoot(ctx))
     result.supervisor = s.planner.planner_state(s.planner.GetMyContextFromRoot(ctx))
     result.nbv_records = s.nbv.history(s.nbv.GetMyContextFromRoot(ctx))
+    result.captures = s.controller.controller_state(s.controller.GetMyContextFromRoot(ctx)).capture_log
     result.sim_time_s = float(ctx.get_time())
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from drake_riskview.atomic import atomic_path
 from drake_riskview.camera import PinholeCamera
 from drake_riskview.config import RiskConfig
 from drake_riskview.errors import ConfigError, InputError
@@ -133,6 +134,29 @@ class ObservedSpace:
             raise ConfigError(f"risk.observe_stride must be >= 1, got {self.cfg.observe_stride}")
         self.free_count = np.zeros(grid.shape, dtype=np.int32)  # rays that passed through
         self.hit_count = np.zeros(grid.shape, dtype=np.int32)  # rays that ended inside
+
+    def save_npz(self, path) -> None:
+        """The ray counts and the grid (origin, spacing, shape) into the .npz file `path`
+        (compressed, atomic); `load_npz` rebuilds the object from it."""
+        with atomic_path(path) as tmp:
+            np.savez_compressed(tmp, free_count=self.free_count, hit_count=self.hit_count,
+                                origin=np.asarray(self.grid.origin, float), spacing=float(self.grid.spacing),
+                                shape=np.asarray(self.grid.shape, np.int64))
+
+    @classmethod
+    def load_npz(cls, path, grid: GridSpec, cfg: RiskConfig | None = None) -> "ObservedSpace":
+        """The observed space `save_npz` wrote into `path`, on `grid` (the run's 3-D risk grid,
+        `cores.risk_grid`); InputError when the file was saved on another grid."""
+        with np.load(path) as f:
+            saved = GridSpec(tuple(f["origin"]), float(f["spacing"]), tuple(int(n) for n in f["shape"]))
+            free, hit = f["free_count"], f["hit_count"]
+        if saved.shape != grid.shape or not (np.allclose(saved.origin, grid.origin)
+                                              and np.isclose(saved.spacing, grid.spacing)):
+            raise InputError(f"{path} holds an observed space on the grid {saved}, not on {grid}; "
+                             "load it with the scenario of the run that saved it")
+        out = cls(grid, cfg)
+        out.free_count, out.hit_count = free.astype(np.int32), hit.astype(np.int32)
+        return out
 
     @property
     def state(self) -> np.ndarray:

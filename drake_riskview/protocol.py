@@ -56,6 +56,19 @@ class PlanKind(str, enum.Enum):
     NONE = "none"  # the marker for "no plan yet on this segment" inside the supervisor
 
 
+SEED_REASON = "seed"  # the reason of the look-around that seeds the map at the start
+
+
+class CaptureKind(str, enum.Enum):
+    """Why the base asked for a keyframe (base_motion.base_motion_step)."""
+
+    SEED = "seed"  # a yaw of the seed look-around at the start
+    LOOK = "look"  # a yaw of an exploration look-around
+    WAYPOINT = "waypoint"  # the view at a local waypoint, at the yaw the NBV selector chose
+    FORWARD = "forward"  # the forward view after it (loop.capture_forward)
+    DRIVE = "drive"  # while driving between waypoints (loop.capture_while_driving)
+
+
 @dataclass
 class StageTimer:
     """Wall-clock seconds and call counts per stage (mapping, risk, planning, nbv...)."""
@@ -89,7 +102,8 @@ class MapHandle:
       observed: the observed-space object (``.integrate(depth, camera, X_WC)``) or None.
       version: increments whenever the map changes (each keyframe).
       capture_count: number of capture requests the map has incorporated.
-      keyframes: list of per-keyframe records (X_WC [4, 4], stats) for reports.
+      keyframes: list of per-keyframe records for reports (`cores.add_capture`: time s, the
+        capture number, X_WC [4, 4] the pose it was mapped at, stats).
     """
 
     def __init__(self, core: Any = None, observed: Any = None):
@@ -235,6 +249,23 @@ class NbvRecord:
     eig: float
     nominal_eig: float
     seconds: float
+
+
+@dataclass(frozen=True)
+class CaptureRecord:
+    """One capture request of the base: its number (the `captures_requested` count it raised,
+    the mapper's `MapHandle.capture_count` once mapped), its `CaptureKind`, the plan it served
+    and the index k of its local waypoint or look yaw in it, and the yaw (radians, the base's
+    estimate) the base turned to for it (NaN while driving)."""
+
+    capture: int
+    kind: CaptureKind
+    plan: PlanSnapshot
+    k: int
+    target_yaw: float
+
+    def __deepcopy__(self, memo):
+        return self  # immutable
 
 
 @dataclass(frozen=True)

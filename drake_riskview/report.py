@@ -13,6 +13,11 @@ a file that could not be written is listed in ``write_failures`` and makes the e
                   the ground-truth ruler's gt_* / oracle_* keys (ruler.py; None with
                   gt_missing_reason saying why where a scene, a map or the truth is missing)
   nbv.csv         one row per NBV decision: position, chosen and nominal yaw, their EIG
+  keyframes.csv / .npy   one row per keyframe mapped: capture number, time, kind (seed,
+                  look, waypoint, drive), plan and index, true and estimated base pose, the yaw
+                  turned to; plans.json the plans those keyframes served (path, yaws, mask
+                  centres); observed.npz the observed space's ray counts (evaluation/replay.py
+                  and the diagnosis read them)
   topdown.png     ground truth over the final risk heat map, reference / shortest / executed
                   paths, proxy subgoals; risk.png, eig.png (figures.py)
   meshcat.html    the recorded run (with a live view; viz.RunRecorder)
@@ -49,6 +54,14 @@ from drake_riskview.runfolder import finish_status
 from drake_riskview.status import RunState, RunStatus
 
 NBV_CSV_HEADER = "plan_id,k,t_s,x_m,y_m,yaw_rad,nominal_yaw_rad,eig,nominal_eig,seconds"
+# keyframes.npy's fields (a structured array; keyframes.csv the same columns): the base's true
+# pose (x_m, y_m, yaw_rad: what the camera rendered) and its estimate (est_*: where the mapper
+# put the frame), metres and radians; target_yaw_rad the yaw it turned to (NaN while driving).
+KEYFRAME_DTYPE = np.dtype([
+    ("capture", "i8"), ("t_s", "f8"), ("kind", "U16"), ("plan_id", "i8"), ("k", "i8"),
+    ("x_m", "f8"), ("y_m", "f8"), ("yaw_rad", "f8"),
+    ("est_x_m", "f8"), ("est_y_m", "f8"), ("est_yaw_rad", "f8"), ("target_yaw_rad", "f8")])
+LOG_TIME_TOLERANCE_S = 1e-6  # a keyframe's time matches a pose log sample within this
 
 
 @dataclass
@@ -128,6 +141,65 @@ def odometry_metrics(executed: np.ndarray, estimated: np.ndarray) -> dict:
     err = np.linalg.norm(executed[:n, 1:3] - estimated[:n, 1:3], axis=1)
     return {"odometry_error_final_m": float(err[-1]), "odometry_error_max_m": float(err.max()),
             "odometry_yaw_error_final_rad": abs(wrap_angle(executed[n - 1, 3] - estimated[n - 1, 3]))}
+
+
+def pose_at(log: np.ndarray, t: float) -> np.ndarray:
+    """The pose [3] (x, y metres, yaw radians) of a pose log [T, 4] (t s, x, y, yaw) at its
+    sample of time `t` s: the loggers sample every control tick, when the mapper captures."""
+    i = int(np.argmin(np.abs(log[:, 0] - t)))
+    if abs(log[i, 0] - t) > LOG_TIME_TOLERANCE_S:
+        raise ValueError(f"the pose log has no sample at t = {t} s (nearest {log[i, 0]} s)")
+    return log[i, 1:4]
+
+
+def keyframe_table(r: RunResult) -> np.ndarray:
+    """[N] `KEYFRAME_DTYPE`: one row per keyframe the map holds (`MapHandle.keyframes`), with
+    its capture request (`RunResult.captures`) and the true and estimated poses logged then."""
+    requests = {c.capture: c for c in r.captures}
+    estimated = r.executed if r.estimated is None else r.estimated
+    rows = []
+    for kf in [] if r.handle is None else r.handle.keyframes:
+        c = requests[kf["capture"]]
+        rows.append((c.capture, kf["time"], c.kind.value, c.plan.plan_id, c.k,
+                     *pose_at(r.executed, kf["time"]), *pose_at(estimated, kf["time"]), c.target_yaw))
+    return np.array(rows, dtype=KEYFRAME_DTYPE)
+
+
+def plan_record(plan) -> dict:
+    """A `PlanSnapshot` as JSON: what a replay of its captures reads (evaluation/replay.py)."""
+    return json_safe({"plan_id": plan.plan_id, "kind": plan.kind, "reason": plan.reason,
+                      "segment": plan.segment, "path": plan.path, "yaws": plan.yaws,
+                      "subgoal": plan.subgoal, "is_proxy": plan.is_proxy, "explore": plan.explore,
+                      "mask_centers": plan.mask_centers, "mask_radii": plan.mask_radii})
+
+
+def save_keyframe_table(table: np.ndarray, out: Path, name: str = "keyframes") -> list[str]:
+    """<name>.npy (the exact values) and <name>.csv from table [N] `KEYFRAME_DTYPE`."""
+    with atomic_path(out / f"{name}.npy") as tmp:
+        np.save(tmp, table)
+    lines = [",".join(KEYFRAME_DTYPE.names)]
+    lines += [",".join(str(v) if isinstance(v, (str, int)) else f"{v:.6f}" for v in row)
+              for row in table.tolist()]
+    write_text(out / f"{name}.csv", "\n".join(lines) + "\n")
+    return [f"{name}.csv", f"{name}.npy"]
+
+
+def save_keyframes(r: RunResult, out: Path) -> dict:
+    """keyframes.npy / .csv (`keyframe_table`) and plans.json (the plans they served)."""
+    table = keyframe_table(r)
+    files = save_keyframe_table(table, out)
+    mapped = set(table["capture"].tolist())
+    plans = {c.plan.plan_id: c.plan for c in r.captures if c.capture in mapped}
+    write_json(out / "plans.json", [plan_record(p) for _, p in sorted(plans.items())])
+    return {"files": files + ["plans.json"], "keyframes": len(table)}
+
+
+def save_observed(r: RunResult, out: Path):
+    """observed.npz: the final observed space (`observed.ObservedSpace.save_npz`)."""
+    if r.handle is None or r.handle.observed is None:
+        return "no observed space"
+    r.handle.observed.save_npz(out / "observed.npz")
+    return "observed.npz"
 
 
 def save_map(gmap, out: Path):
@@ -310,6 +382,8 @@ def write_report(r: RunResult, out: Path) -> dict:
         run_step(status, "estimated_path",
                  lambda: save_executed_path(r.estimated, out, "estimated_path"))
     run_step(status, "map", lambda: save_map(r.gmap, out))
+    run_step(status, "keyframes", lambda: save_keyframes(r, out))
+    run_step(status, "observed", lambda: save_observed(r, out))
     rf = derive_step(status, "final_risk_field", lambda: final_risk_field(r)) \
         if r.geometry is not None else None
     truth = (derive_step(status, "ground_truth", lambda: scene_truth(sc, r.geometry))

@@ -194,7 +194,9 @@ class RgbdRig:
     """Build the scene + robot once, then render RGB-D frames for base poses.
 
     ``render(x, y, yaw)`` returns (rgb [H, W, 3] uint8, depth [H, W] float32 metres with +inf
-    beyond `far` and 0 nearer than `near`, X_WC [4, 4]). One context is reused across calls.
+    beyond `far` and 0 nearer than `near`, X_WC [4, 4]); ``render_images(x, y, yaw)`` the
+    sensor's own values (ImageRgba8U, ImageDepth32F, RigidTransform), as the loop's mapper
+    reads them. One context is reused across calls.
     """
 
     def __init__(self, scenario: Scenario):
@@ -214,9 +216,13 @@ class RgbdRig:
             self._geometry = self.handles.geometry(self.scenario)
         return self._geometry
 
-    def render(self, x: float, y: float, yaw: float):
+    def render_images(self, x: float, y: float, yaw: float):
         self._in.FixValue(self.context, np.array([x, y, yaw], dtype=float))
-        rgb = np.array(self._rgb.Eval(self.context).data[:, :, :3], copy=True)
-        depth = np.array(self._depth.Eval(self.context).data[:, :, 0], dtype=np.float32, copy=True)
-        X_WC = self._X_WC.Eval(self.context).GetAsMatrix4()
-        return rgb, depth, X_WC
+        return (self._rgb.Eval(self.context), self._depth.Eval(self.context),
+                self._X_WC.Eval(self.context))
+
+    def render(self, x: float, y: float, yaw: float):
+        rgb_image, depth_image, X_WC = self.render_images(x, y, yaw)
+        rgb = np.array(rgb_image.data[:, :, :3], copy=True)
+        depth = np.array(depth_image.data[:, :, 0], dtype=np.float32, copy=True)
+        return rgb, depth, X_WC.GetAsMatrix4()

@@ -25,6 +25,7 @@ from drake_riskview.planning import (
     region_margin_for_retry,
 )
 from drake_riskview.protocol import (
+    SEED_REASON,
     LocalPlanResult,
     PlanKind,
     PlanSnapshot,
@@ -364,7 +365,7 @@ def supervisor_step(
     s = dataclasses.replace(s, events=list(s.events))
     if s.plan is None:  # seed the map: look around at the start
         return _command(s, time_s, look_plan(s.next_id, float(pose[2]), loop.seed_views,
-                                             s.segment, "seed"), "seed look-around")
+                                             s.segment, SEED_REASON), "seed look-around")
     p = np.asarray(pose[:2], dtype=float)
     segment_before = s.segment
     _advance(s, time_s, reference, p, loop)

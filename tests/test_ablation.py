@@ -365,9 +365,11 @@ def test_the_shipped_tables_are_the_summary_of_the_shipped_runs(results, tmp_pat
     assert rows == shipped["cells"]
     out = tmp_path / "again"
     out.mkdir()
-    B.write_summary(rows, out, title=shipped["title"], wall_time_s=shipped["wall_time_s"])
+    diagnosis = (shipped.get("diagnosis") or {}).get("records")  # a sweep with `diagnosis: true`
+    B.write_summary(rows, out, title=shipped["title"], wall_time_s=shipped["wall_time_s"], diagnosis=diagnosis)
     for name in ("ablation_tables.md", "claims.md"):
         assert (out / name).read_text() == (results / name).read_text(), name
+    assert json.loads((out / "ablation.json").read_text()) == shipped
 
 
 # ------------------------------------------------------------------------------------------------

@@ -1,7 +1,10 @@
 """`drake-riskview benchmark`: run a spec's jobs (sweep.py, with the cache) and write its tables.
 
 tables.md / table_*.csv / results.json (tables.py) cover the "ours" runs of the first preset;
-ablation.json, ablation_tables.md, claims.md and eig_gain.png cover every run. Finished runs are
+ablation.json, ablation_tables.md, claims.md and eig_gain.png cover every run. With
+``diagnosis: true`` in the spec, the diagnosis jobs (diagnosis.py) run after the closed loops
+(when none was interrupted), cached and run the same way, and ablation.json's "diagnosis" and a
+section of claims.md give their summary. Finished runs are
 cached under ``<out>/cache`` (cache.py): running the same spec into the same folder again
 resumes it, reusing them. The output folder is locked for the sweep like a run's
 (runfolder.open_run_folder, without the archive: its cache stays), so a second benchmark into
@@ -21,6 +24,7 @@ from drake_riskview.evaluation.ablation import eig_gains_by_scene, markdown_tabl
 from drake_riskview.evaluation.cache import CachedJob
 from drake_riskview.evaluation.claims import claims_markdown
 from drake_riskview.evaluation.selection import selection_markdown
+from drake_riskview.evaluation.diagnosis import diagnose, diagnosis_jobs, diagnosis_markdown, summarize_diagnosis
 from drake_riskview.evaluation.records import run_failed
 from drake_riskview.evaluation.spec import make_jobs
 from drake_riskview.evaluation.stats import CI_LEVEL
@@ -61,7 +65,8 @@ class BenchmarkStatus:
 def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, quick: bool = False,
                   ray_address: str | None = None, ray_workers: int = 2, progress: bool = True,
                   job_fn=run_job) -> dict:
-    """Run every job of `spec`, write the tables into `out_dir`, return {records, tables, files}."""
+    """Run every job of `spec` (and its diagnosis, `spec.diagnosis`), write the tables into
+    `out_dir`, return {records, diagnosis (its records; empty without one), tables, files}."""
     with open_run_folder(out_dir, archive=False) as folder:
         out, t0 = folder.path, time.perf_counter()
         jobs = make_jobs(spec, out, seeds=seeds, quick=quick)
@@ -72,17 +77,25 @@ def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, qui
             status.done += 1
             status.failed += run_failed(rec)
 
+        sweep = dict(ray_address=ray_address, ray_workers=ray_workers, progress=progress, on_record=ended)
         with heartbeat(out, status, HEARTBEAT_PERIOD_S):
-            records = run_cached(jobs, CachedJob(job_fn, out / "cache"), ray_address=ray_address,
-                                 ray_workers=ray_workers, job_fn=job_fn, progress=progress,
-                                 on_record=ended)
-        tables, files = _write_outputs(spec, jobs, records, out, quick=quick, t0=t0)
-        interrupted = [r for r in records if r.get("status") == RunState.INTERRUPTED.value]
+            records = run_cached(jobs, CachedJob(job_fn, out / "cache"), job_fn=job_fn, **sweep)
+            diagnosis = None
+            if spec.diagnosis and not _interrupted(records):
+                djobs = diagnosis_jobs(jobs, records, out)
+                status.jobs += len(djobs)
+                diagnosis = run_cached(djobs, CachedJob(diagnose, out / "cache"), job_fn=diagnose, **sweep)
+        tables, files = _write_outputs(spec, jobs, records, out, quick=quick, t0=t0, diagnosis=diagnosis)
+        interrupted = _interrupted(records + (diagnosis or []))
         status.state = RunState.INTERRUPTED if interrupted else RunState.DONE
         status.reason = interrupted[0].get("reason", "") if interrupted else ""
         status.wall_time_s, status.files = time.perf_counter() - t0, files
         write_status(out, status)
-    return {"records": records, "tables": tables, "files": files}
+    return {"records": records, "diagnosis": diagnosis or [], "tables": tables, "files": files}
+
+
+def _interrupted(records: list[dict]) -> list[dict]:
+    return [r for r in records if r.get("status") == RunState.INTERRUPTED.value]
 
 
 def _main_runs(records: list[dict], jobs) -> list[dict]:
@@ -92,15 +105,16 @@ def _main_runs(records: list[dict], jobs) -> list[dict]:
 
 
 def _write_outputs(spec: BenchmarkSpec, jobs, records: list[dict], out: Path, *, quick: bool,
-                   t0: float) -> tuple[dict, list[str]]:
-    """tables.md, the CSVs and results.json of the main runs, then the ablation's files;
-    -> (the main runs' tables, the files written)."""
+                   t0: float, diagnosis: list[dict] | None = None) -> tuple[dict, list[str]]:
+    """tables.md, the CSVs and results.json of the main runs, then the ablation's files (with
+    the `diagnosis` records, when there are); -> (the main runs' tables, the files written)."""
     main = _main_runs(records, jobs)
     title = f"{spec.name}{' (quick)' if quick else ''}"
     tables = build_tables(main)
     files = write_tables(tables, main, out, title=title, wall_time_s=time.perf_counter() - t0)
     radii = jobs[0].eval_cfg.corridor_radii
-    files += write_ablation(records, out, title=title, wall_time_s=time.perf_counter() - t0, radii=radii)
+    files += write_ablation(records, out, title=title, wall_time_s=time.perf_counter() - t0, radii=radii,
+                            diagnosis=diagnosis)
     return tables, files
 
 
@@ -116,19 +130,28 @@ def read_ablation_runs(results_dir) -> tuple[list[dict], dict]:
 
 
 def write_ablation(records: list[dict], out_dir, *, title: str, wall_time_s: float | None,
-                   radii=None) -> list[str]:
+                   radii=None, diagnosis: list[dict] | None = None) -> list[str]:
     """ablation.json, ablation_tables.md, claims.md and eig_gain.png into `out_dir` (atomic);
-    `radii` the evaluation's corridor radii (None: those the records hold)."""
+    `radii` the evaluation's corridor radii (None: those the records hold); `diagnosis` the
+    diagnosis records (`write_summary`)."""
     out = Path(out_dir)
-    write_summary(summarize(records, radii), out, title=title, wall_time_s=wall_time_s)
+    write_summary(summarize(records, radii), out, title=title, wall_time_s=wall_time_s, diagnosis=diagnosis)
     eig_gain_distribution_figure(out / "eig_gain.png", eig_gains_by_scene(records))
     return ["ablation.json", "ablation_tables.md", "claims.md", "eig_gain.png"]
 
 
-def write_summary(rows: list[dict], out_dir: Path, *, title: str, wall_time_s: float | None) -> None:
+def write_summary(rows: list[dict], out_dir: Path, *, title: str, wall_time_s: float | None,
+                  diagnosis: list[dict] | None = None) -> None:
     """ablation.json, ablation_tables.md and claims.md (the claims, then the declared choice of
-    the shipped NBV when the summary holds its candidates) of the summary `rows` (atomic)."""
-    write_json(out_dir / "ablation.json", json_safe({"title": title, "wall_time_s": wall_time_s,
-                                                     "ci_level": CI_LEVEL, "cells": rows}))
+    the shipped NBV when the summary holds its candidates) of the summary `rows` (atomic); with
+    `diagnosis` records also their summary (ablation.json's "diagnosis": cells and records,
+    `diagnosis.summarize_diagnosis`) and tables (claims.md's last section)."""
+    doc = {"title": title, "wall_time_s": wall_time_s, "ci_level": CI_LEVEL, "cells": rows}
+    claims = claims_markdown(rows, title=title) + selection_markdown(rows)
+    if diagnosis is not None:
+        cells = summarize_diagnosis(diagnosis)
+        doc["diagnosis"] = {"cells": cells, "records": diagnosis}
+        claims += "\n" + diagnosis_markdown(cells)
+    write_json(out_dir / "ablation.json", json_safe(doc))
     write_text(out_dir / "ablation_tables.md", markdown_tables(rows, title=title, wall_time_s=wall_time_s))
-    write_text(out_dir / "claims.md", claims_markdown(rows, title=title) + selection_markdown(rows))
+    write_text(out_dir / "claims.md", claims)

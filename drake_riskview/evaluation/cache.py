@@ -30,11 +30,14 @@ CACHE_FORMAT = 1  # the layout of a cache file; a file of another format is run 
 
 def job_key(job: Job) -> str:
     """Hash of everything that decides a job's result: scene, variant, preset, seed, the
-    scenario as run, the evaluation settings and the wall-time budget."""
-    blob = json.dumps(json_safe({"scene": job.scene, "variant": job.variant, "preset": job.preset,
-                                 "seed": job.seed, "scenario": job.scenario_yaml,
-                                 "eval": dataclasses.asdict(job.eval_cfg),
-                                 "max_wall_time": job.max_wall_time}), sort_keys=True)
+    scenario as run, the evaluation settings, the wall-time budget and, when it reads any, the
+    digest of its other inputs (`Job.inputs`)."""
+    fields = {"scene": job.scene, "variant": job.variant, "preset": job.preset, "seed": job.seed,
+              "scenario": job.scenario_yaml, "eval": dataclasses.asdict(job.eval_cfg),
+              "max_wall_time": job.max_wall_time}
+    if job.inputs:
+        fields["inputs"] = job.inputs
+    blob = json.dumps(json_safe(fields), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

@@ -91,6 +91,9 @@ class Job:
     eval_cfg: EvalConfig = field(default_factory=EvalConfig)
     max_wall_time: float | None = None
     error: str = ""  # set when the scenario could not even be built (the job is recorded as failed)
+    # A digest of what the job reads besides its scenario (a diagnosis job: its source runs'
+    # records), part of its cache key (cache.job_key).
+    inputs: str = ""
 
 
 def _seed_list(spec: BenchmarkSpec, seeds: int | None) -> list[int]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -11,7 +10,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from drake_riskview.errors import EmptyFrameError, InputError
+from drake_riskview.cores import add_capture
+from drake_riskview.errors import InputError
 from drake_riskview.protocol import MapHandle, capture_due
 
 
@@ -102,22 +102,7 @@ class SplatMapperSystem(LeafSystem):
         requested = round(self._capture.Eval(context)[0])
         if not capture_due(requested, handle):
             return EventStatus.Succeeded() if fresh else EventStatus.DidNothing()
-        rgb = rgb_from_image(self._rgb.Eval(context))
-        depth = depth_from_image(self._depth.Eval(context))
-        if self._sense is not None:
-            rgb, depth = self._sense(rgb, depth, requested)
-        X_WC = self._X_WC.Eval(context).GetAsMatrix4()
-        t0 = time.perf_counter()
-        try:
-            stats = handle.core.add_keyframe(rgb, depth, X_WC)
-        except EmptyFrameError as e:  # e.g. facing open space beyond z_far: nothing to map
-            stats = {"skipped": str(e)}
-        handle.timer.add("mapping", time.perf_counter() - t0)
-        if handle.observed is not None:
-            t0 = time.perf_counter()
-            handle.observed.integrate(depth, self._camera, X_WC)
-            handle.timer.add("observed_space", time.perf_counter() - t0)
-        handle.keyframes.append({"time": context.get_time(), "X_WC": X_WC, "stats": stats})
-        handle.capture_count = requested
-        handle.version += 1
+        add_capture(handle, rgb_from_image(self._rgb.Eval(context)),
+                    depth_from_image(self._depth.Eval(context)), self._X_WC.Eval(context).GetAsMatrix4(),
+                    capture=requested, time_s=context.get_time(), camera=self._camera, sense=self._sense)
         return EventStatus.Succeeded()

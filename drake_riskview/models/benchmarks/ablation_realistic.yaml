@@ -10,6 +10,9 @@ presets: [default, paper]
 variants: [ours, nominal, random, sweep36]
 variant_seeds: {random: 3, sweep36: 3}
 max_wall_time_per_run: 420.0
+# After the closed loops: each seed's ours/nominal pair scored on each other's map and replayed
+# with the other's yaw rule (where it drove vs where it looked; docs/ablation.md, "The diagnosis").
+diagnosis: true
 overrides: "{sensing: {profile: rgbd_realistic}}"
 scenes:
   - {name: default_apartment, scenario: ../scenarios/default_apartment.yaml}
