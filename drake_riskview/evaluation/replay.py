@@ -46,7 +46,6 @@ from drake_riskview.report import KEYFRAME_DTYPE
 from drake_riskview.robot import RgbdRig, X_BC_from_config, pinhole_from_config
 from drake_riskview.scenes import scene_geometry
 from drake_riskview.sensing import odometry_drifts, rgbd_noise
-from drake_riskview.systems.mapper import depth_from_image, rgb_from_image
 from drake_riskview.threads import set_torch_threads
 
 
@@ -155,6 +154,8 @@ class _Sensor:
 
     def capture(self, handle: MapHandle, row) -> None:
         """Render, sense and map one keyframe row (`report.KEYFRAME_DTYPE`)."""
+        from drake_riskview.systems.mapper import depth_from_image, rgb_from_image  # the mapper's readers
+
         rgb, depth, X_WC = self.rig.render_images(row["x_m"], row["y_m"], row["yaw_rad"])
         X = X_WC_from_pose(row["est_x_m"], row["est_y_m"], row["est_yaw_rad"], self.X_BC) if self.drifts \
             else X_WC.GetAsMatrix4()
