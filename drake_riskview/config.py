@@ -1149,8 +1149,9 @@ class BenchmarkSpec:
     quick_scenes: list[str] = field(default_factory=list)  # scene names run with --quick; empty = all
     max_wall_time_per_run: float = 0.0  # seconds per closed-loop run; 0 = the scenario's own budget
     eval: EvalConfig = field(default_factory=EvalConfig)
-    # After the closed loops, diagnose each seed whose "ours" and "nominal" runs both finished:
-    # cross-map scoring and the yaw-swapped replays (evaluation/diagnosis.py); needs both variants.
+    # After the closed loops, diagnose each seed whose NBV run and its baseline's (ours and
+    # nominal, ...) both finished: cross-map scoring and the yaw-swapped replays
+    # (evaluation/diagnosis.py); needs such a pair among the variants.
     diagnosis: bool = False
 
 
@@ -1178,6 +1179,3 @@ def validate_spec(spec: BenchmarkSpec, where: str) -> None:
     for s in spec.scenes:
         if s.scenario.startswith(PACKAGE_PREFIX):
             resolve_path(Scenario(), s.scenario)
-    if spec.diagnosis and not {"ours", "nominal"} <= set(spec.variants):
-        raise ConfigError(f"benchmark spec {where}: diagnosis: true compares the variants ours and nominal, "
-                          f"but variants are {spec.variants}; add both or set diagnosis: false")

@@ -144,7 +144,7 @@ class ObservedSpace:
                                 shape=np.asarray(self.grid.shape, np.int64))
 
     @classmethod
-    def load_npz(cls, path, grid: GridSpec, cfg: RiskConfig | None = None) -> "ObservedSpace":
+    def load_npz(cls, path, grid: GridSpec, cfg: RiskConfig | None = None) -> ObservedSpace:
         """The observed space `save_npz` wrote into `path`, on `grid` (the run's 3-D risk grid,
         `cores.risk_grid`); InputError when the file was saved on another grid."""
         with np.load(path) as f:

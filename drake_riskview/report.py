@@ -14,7 +14,7 @@ a file that could not be written is listed in ``write_failures`` and makes the e
                   gt_missing_reason saying why where a scene, a map or the truth is missing)
   nbv.csv         one row per NBV decision: position, chosen and nominal yaw, their EIG
   keyframes.csv / .npy   one row per keyframe mapped: capture number, time, kind (seed,
-                  look, waypoint, drive), plan and index, true and estimated base pose, the yaw
+                  look, waypoint, forward, drive), plan and index, true and estimated base pose, the yaw
                   turned to; plans.json the plans those keyframes served (path, yaws, mask
                   centres); observed.npz the observed space's ray counts (evaluation/replay.py
                   and the diagnosis read them)

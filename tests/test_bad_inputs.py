@@ -323,9 +323,9 @@ CASES = [
     spec_case("a benchmark spec whose scene overrides hold an alias",
               f"scenes: [{{name: t, scenario: ../t.yaml, overrides: '{{robot: &r {{radius: 0.3}}}}'}}]\n",
               "scenes[0].overrides: YAML anchors and aliases"),
-    spec_case("a benchmark spec with `diagnosis: true` but no nominal variant",
+    spec_case("a benchmark spec with `diagnosis: true` but no NBV variant with its baseline",
               f"diagnosis: true\nvariants: [ours, random]\nscenes: [{TINY_SPEC_SCENE % 't'}]\n",
-              "diagnosis: true compares the variants ours and nominal"),
+              "diagnosis: true compares an NBV variant with its baseline (ours with nominal,"),
     # -- command line (overrides, output folder) ----------------------------------------------
     _set_case("name=/tmp/x", "name is '/tmp/x'; use a plain name"),
     _set_case("camera.width=[&a 1, *a]", "YAML anchors and aliases (&name, *name) are not accepted"),

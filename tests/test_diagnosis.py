@@ -5,6 +5,7 @@ benchmark's post-pass, on the tiny room at test-speed settings."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from scipy import stats as sps
 
 from drake_riskview.base_motion import BaseMotionState, base_motion_step
 from drake_riskview.config import SCENARIOS_DIR, BenchmarkScene, BenchmarkSpec, EvalConfig, load_scenario
+from drake_riskview.cores import risk_from_map, risk_grid
 from drake_riskview.evaluation import diagnosis as D
 from drake_riskview.evaluation.benchmark import run_benchmark
 from drake_riskview.evaluation.records import read_nbv_csv
@@ -20,7 +22,6 @@ from drake_riskview.evaluation.replay import YawRule, read_keyframes, replay_run
 from drake_riskview.evaluation.spec import job_scenario, make_jobs
 from drake_riskview.protocol import SEED_REASON, CaptureKind, NbvYaws, PlanKind, PlanSnapshot
 from drake_riskview.report import scene_truth
-from drake_riskview.cores import risk_from_map, risk_grid
 from drake_riskview.ruler import ruler_metrics
 from drake_riskview.run import run_scenario
 from drake_riskview.scenes import scene_geometry
@@ -61,11 +62,12 @@ def _metrics(run_dir) -> dict:
 # Keyframes
 # ------------------------------------------------------------------------------------------------
 def test_the_capture_log_names_each_request_kind():
-    """base_motion: a seed look-around's yaws, a path's waypoint views and captures while
-    driving are logged with their plan, index and target yaw."""
+    """base_motion: a seed look-around's yaws, captures while driving, a path's waypoint view
+    and the forward view after it are logged with their plan, index and target yaw."""
     from drake_riskview.config import LoopConfig, RobotConfig
 
-    loop, robot = LoopConfig(capture_while_driving=True, capture_period=0.2), RobotConfig()
+    loop = LoopConfig(capture_while_driving=True, capture_period=0.2, capture_forward=True)
+    robot = RobotConfig()
     seed = look_plan(1, 0.0, 2, 1, SEED_REASON)
     path = PlanSnapshot(plan_id=2, kind=PlanKind.PATH, path=np.array([[1.0, 0.0]]))
     s, t = BaseMotionState(pose=np.zeros(3)), 0.0
@@ -77,10 +79,11 @@ def test_the_capture_log_names_each_request_kind():
     log = s.capture_log
     assert [c.capture for c in log] == list(range(1, len(log) + 1)) and len(log) == s.captures_requested
     kinds = [c.kind for c in log]
-    assert kinds[:2] == [CaptureKind.SEED] * 2 and kinds[-1] is CaptureKind.WAYPOINT
-    assert set(kinds[2:-1]) == {CaptureKind.DRIVE}
-    assert [c.target_yaw for c in log[:2]] == pytest.approx([0.0, math.pi]) and log[-1].target_yaw == 0.5
-    assert all(math.isnan(c.target_yaw) for c in log[2:-1]) and {c.plan.plan_id for c in log} == {1, 2}
+    assert kinds[:2] == [CaptureKind.SEED] * 2 and kinds[-2:] == [CaptureKind.WAYPOINT, CaptureKind.FORWARD]
+    assert set(kinds[2:-2]) == {CaptureKind.DRIVE}
+    assert [c.target_yaw for c in log[:2]] == pytest.approx([0.0, math.pi])
+    assert (log[-2].target_yaw, log[-1].target_yaw) == (0.5, 0.0)  # the NBV's yaw, then the heading
+    assert all(math.isnan(c.target_yaw) for c in log[2:-2]) and {c.plan.plan_id for c in log} == {1, 2}
     assert look_plan(1, 0.0, 1, 1, "explore: x").reason != SEED_REASON
 
 
@@ -135,8 +138,6 @@ def _replay_reproduces(scenario, run_dir) -> None:
 
 def test_a_replay_with_the_runs_own_yaws_rebuilds_its_map_exactly(bench):
     """Ideal sensing: the same frames at the same poses through the same mapping core."""
-    from pathlib import Path
-
     _replay_reproduces(bench["scenario"], Path(bench["runs"]["ours"]))
 
 
@@ -157,13 +158,11 @@ def test_swapped_yaws_change_the_map(bench):
     """Nominal's schedule with the NBV's yaws, and ours' at nominal heading, both turn their
     waypoint views and map something else than the run replayed."""
     e = bench["entries"]
-    for replay, source in (("nominal_path_nbv_yaws", "nominal"), ("ours_path_nominal_yaws", "ours")):
+    for replay, source in (("baseline_path_nbv_yaws", "baseline"), ("nbv_path_baseline_yaws", "nbv")):
         assert e[replay]["yaw_change_mean_rad"] > 0.1, replay
         assert e[replay]["splats"] != e[source]["splats"]
         assert e[replay]["gt_surface_missed_frac"] != e[source]["gt_surface_missed_frac"]
     # The NBV replay of ours' own schedule chooses ours' yaws (the loop's rule, on the same map).
-    from pathlib import Path
-
     rep, source = replay_run(bench["scenario"], Path(bench["runs"]["ours"]), YawRule.NBV)
     assert rep.yaw_change_mean_rad(source) < 0.05
 
@@ -171,18 +170,16 @@ def test_swapped_yaws_change_the_map(bench):
 def test_a_path_scored_on_its_own_map_is_the_runs_own_score(bench):
     """Cross-map scoring with a run's own path and map gives the run's own AV@R safety and
     ruler values exactly (the same measures, from the saved map and observed space)."""
-    from pathlib import Path
-
-    for variant in ("ours", "nominal"):
-        m, e = _metrics(Path(bench["runs"][variant])), bench["entries"][variant]
+    for variant, entry in (("ours", "nbv"), ("nominal", "baseline")):
+        m, e = _metrics(Path(bench["runs"][variant])), bench["entries"][entry]
         assert {k: e[k] for k in D.SAFETY_KEYS + D.MAP_KEYS} == {k: m[k] for k in D.SAFETY_KEYS + D.MAP_KEYS}
         assert e["splats"] == m["splats"]
     e = bench["entries"]
     # The other map around the same path: the same corridor, another map.
-    assert e["nominal_map_ours_path"]["gt_corridor_cells"] == e["ours"]["gt_corridor_cells"]
-    assert e["nominal_map_ours_path"]["gt_surface_samples"] == e["ours"]["gt_surface_samples"]
-    assert e["nominal_map_ours_path"]["splats"] == e["nominal"]["splats"]
-    assert e["nominal_map_ours_path"]["gt_surface_missed_frac"] != e["ours"]["gt_surface_missed_frac"]
+    assert e["baseline_map_nbv_path"]["gt_corridor_cells"] == e["nbv"]["gt_corridor_cells"]
+    assert e["baseline_map_nbv_path"]["gt_surface_samples"] == e["nbv"]["gt_surface_samples"]
+    assert e["baseline_map_nbv_path"]["splats"] == e["baseline"]["splats"]
+    assert e["baseline_map_nbv_path"]["gt_surface_missed_frac"] != e["nbv"]["gt_surface_missed_frac"]
 
 
 def test_the_benchmark_writes_the_diagnosis_and_caches_it(bench):
@@ -190,13 +187,14 @@ def test_the_benchmark_writes_the_diagnosis_and_caches_it(bench):
     doc = json.loads((out / "ablation.json").read_text())
     (cell,) = doc["diagnosis"]["cells"]
     assert (cell["scene"], cell["preset"], cell["n_seeds"]) == ("tiny", "default", 1)
+    assert (cell["nbv_variant"], cell["baseline"]) == ("ours", "nominal")
     assert doc["diagnosis"]["records"] == res["diagnosis"]
     claims = (out / "claims.md").read_text()
     assert "## Diagnosis: where it drove, where it looked" in claims and "### true surface missed" in claims
-    folder = out / "diagnosis" / "tiny_default_s0"
-    for name in ("diagnosis.json", "nominal_path_nbv_yaws_map.ply", "ours_path_nominal_yaws_keyframes.csv"):
+    folder = out / "diagnosis" / "tiny_ours_default_s0"
+    for name in ("diagnosis.json", "baseline_path_nbv_yaws_map.ply", "nbv_path_baseline_yaws_keyframes.csv"):
         assert (folder / name).is_file(), name
-    cached = list((out / "cache").glob("tiny_diagnosis_default_s0_*.json"))
+    cached = list((out / "cache").glob("tiny_diagnosis_ours_default_s0_*.json"))
     assert len(cached) == 1 and json.loads(cached[0].read_text())["record"] == res["diagnosis"][0]
 
 
@@ -205,37 +203,38 @@ def test_the_benchmark_writes_the_diagnosis_and_caches_it(bench):
 # ------------------------------------------------------------------------------------------------
 def _record(seed: int, values: dict, status: str = "done") -> dict:
     return {"scene": "s", "preset": "default", "seed": seed, "status": status, "error": "", "sensing": "ideal",
+            "nbv_variant": "ours", "baseline": "nominal",
             "entries": {name: {"gt_surface_missed_frac": v, "yaw_change_mean_rad": 0.5} for name, v in values.items()}}
 
 
 def test_the_diagnosis_table_computes_the_paired_differences():
-    base = {"ours": 0.2, "nominal": 0.5, "ours_map_nominal_path": 0.3, "nominal_map_ours_path": 0.45,
-            "nominal_path_nbv_yaws": 0.35, "ours_path_nominal_yaws": 0.4}
+    base = {"nbv": 0.2, "baseline": 0.5, "nbv_map_baseline_path": 0.3, "baseline_map_nbv_path": 0.45,
+            "baseline_path_nbv_yaws": 0.35, "nbv_path_baseline_yaws": 0.4}
     shifts = (0.0, 0.03, -0.02)
-    recs = [_record(s, {k: v + (k == "ours") * d for k, v in base.items()}) for s, d in enumerate(shifts)]
+    recs = [_record(s, {k: v + (k == "nbv") * d for k, v in base.items()}) for s, d in enumerate(shifts)]
     recs.append(_record(9, base, status="failed"))
-    recs[1]["entries"]["nominal_path_nbv_yaws"]["gt_surface_missed_frac"] = None  # a value it could not compute
+    recs[1]["entries"]["baseline_path_nbv_yaws"]["gt_surface_missed_frac"] = None  # a value it could not compute
     (cell,) = D.summarize_diagnosis(recs)
     assert (cell["n_seeds"], cell["n_failed"], cell["seeds"]) == (3, 1, [0, 1, 2])
     c = {name: cell["contrasts"][name]["gt_surface_missed_frac"] for name in cell["contrasts"]}
-    total = [base["ours"] + d - base["nominal"] for d in shifts]
+    total = [base["nbv"] + d - base["baseline"] for d in shifts]
     assert c["total"]["values"] == pytest.approx(total)
     half = sps.t.ppf(0.975, 2) * np.std(total, ddof=1) / math.sqrt(3)
     assert (c["total"]["mean"], c["total"]["ci95_low"], c["total"]["ci95_high"]) == pytest.approx(
         (np.mean(total), np.mean(total) - half, np.mean(total) + half))
     assert c["total"]["p_value"] == pytest.approx(sps.ttest_1samp(total, 0.0).pvalue)
-    looked = c["looked_on_nominal_path"]["values"]
+    looked = c["looked_on_baseline_path"]["values"]
     assert looked[1] is None and looked[0] == pytest.approx(-0.15) and looked[2] == pytest.approx(-0.15)
-    assert c["looked_on_nominal_path"]["n"] == 2 and c["looked_on_nominal_path"]["deterministic"]
+    assert c["looked_on_baseline_path"]["n"] == 2 and c["looked_on_baseline_path"]["deterministic"]
     # Either split sums to the total, seed by seed.
-    for looked, drove in (("looked_on_nominal_path", "drove_with_nbv_yaws"), ("looked_on_ours_path", "drove_with_nominal_yaws")):
+    for looked, drove in (("looked_on_baseline_path", "drove_with_nbv_yaws"), ("looked_on_nbv_path", "drove_with_nominal_yaws")):
         for s in (0, 2):
             assert c[looked]["values"][s] + c[drove]["values"][s] == pytest.approx(total[s])
-    assert c["maps_on_ours_path"]["values"] == pytest.approx([0.2 + d - 0.45 for d in shifts])
-    assert c["paths_on_nominal_map"]["values"] == pytest.approx([-0.05] * 3)
+    assert c["maps_on_nbv_path"]["values"] == pytest.approx([0.2 + d - 0.45 for d in shifts])
+    assert c["paths_on_baseline_map"]["values"] == pytest.approx([-0.05] * 3)
     assert cell["contrasts"]["total"]["safety_avar_mean_m"]["n"] == 0
-    assert cell["yaw_change_mean_rad"] == {"nominal_path_nbv_yaws": 0.5, "ours_path_nominal_yaws": 0.5}
+    assert cell["yaw_change_mean_rad"] == {"baseline_path_nbv_yaws": 0.5, "nbv_path_baseline_yaws": 0.5}
     md = D.diagnosis_markdown([cell])
-    row = next(ln for ln in md.splitlines() if ln.startswith("| s | default | 3 |"))
+    row = next(ln for ln in md.splitlines() if ln.startswith("| s | default | ours vs nominal | 3 |"))
     assert f"{np.mean(total):+.3g} [{np.mean(total) - half:+.3g}, {np.mean(total) + half:+.3g}]" in row
     assert "deterministic" in row

@@ -23,9 +23,9 @@ from drake_riskview.config import BenchmarkSpec
 from drake_riskview.evaluation.ablation import eig_gains_by_scene, markdown_tables, summarize
 from drake_riskview.evaluation.cache import CachedJob
 from drake_riskview.evaluation.claims import claims_markdown
-from drake_riskview.evaluation.selection import selection_markdown
 from drake_riskview.evaluation.diagnosis import diagnose, diagnosis_jobs, diagnosis_markdown, summarize_diagnosis
 from drake_riskview.evaluation.records import run_failed
+from drake_riskview.evaluation.selection import selection_markdown
 from drake_riskview.evaluation.spec import make_jobs
 from drake_riskview.evaluation.stats import CI_LEVEL
 from drake_riskview.evaluation.sweep import run_cached, run_job
@@ -77,7 +77,7 @@ def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, qui
             status.done += 1
             status.failed += run_failed(rec)
 
-        sweep = dict(ray_address=ray_address, ray_workers=ray_workers, progress=progress, on_record=ended)
+        sweep = {"ray_address": ray_address, "ray_workers": ray_workers, "progress": progress, "on_record": ended}
         with heartbeat(out, status, HEARTBEAT_PERIOD_S):
             records = run_cached(jobs, CachedJob(job_fn, out / "cache"), job_fn=job_fn, **sweep)
             diagnosis = None

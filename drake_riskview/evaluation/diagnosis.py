@@ -1,29 +1,31 @@
-"""The diagnosis of the NBV against nominal heading: where it drove against where it looked, and
-each path judged on the other's map (docs/ablation.md, "The diagnosis").
+"""The diagnosis of an NBV variant against its nominal-heading baseline: where it drove against
+where it looked, and each path judged on the other's map (docs/ablation.md, "The diagnosis").
 
-For each (scene, preset, seed) whose "ours" and "nominal" runs both finished, one diagnosis job
-(`diagnose`; made by `diagnosis_jobs`, cached and run like the closed-loop jobs after them,
+For each NBV variant of a sweep with its baseline (`variants.BASELINE`: ours with nominal, ...)
+and each (scene, preset, seed) where both runs finished, one diagnosis job (`diagnose`; made by
+`diagnosis_jobs`, cached and run like the closed-loop jobs after them,
 benchmark.run_benchmark) scores six (map, path) entries with one function, `score_map`: the
 measures each run's report takes of its own map (the ground-truth ruler's map keys around the
 path, ruler.ruler_metrics, and the AV@R safety along it, report.path_metrics):
 
-  ours, nominal            each run's final map around its own path (the closed loops)
-  ours_map_nominal_path    ours' map around nominal's path (cross-map)
-  nominal_map_ours_path    nominal's map around ours' path
-  nominal_path_nbv_yaws    nominal's captures replayed with the NBV's yaws (replay.py)
-  ours_path_nominal_yaws   ours' captures replayed with nominal heading
+  nbv, baseline            each run's final map around its own path (the closed loops)
+  nbv_map_baseline_path    the NBV run's map around the baseline's path (cross-map)
+  baseline_map_nbv_path    the baseline's map around the NBV run's path
+  baseline_path_nbv_yaws   the baseline's captures replayed with the NBV's yaws (replay.py)
+  nbv_path_baseline_yaws   the NBV run's captures replayed at nominal heading
 
-`CONTRASTS` are per-seed differences of two entries: ours − nominal, split into where it looked
-(NBV − nominal yaws on one run's path and capture schedule) and where it drove (ours' path and
-schedule − nominal's under one yaw rule), each both ways round (looked on nominal's path +
-drove with NBV yaws = the total, and so do the other two); the two maps around one path; and the
-two paths on one map (the AV@R safety the ablation reads on each run's own map, on a common map
-instead). `summarize_diagnosis` tests each per (scene, preset) (`stats.paired_test`);
-`diagnosis_markdown` writes the tables (a section of claims.md).
+`CONTRASTS` are per-seed differences of two entries: NBV − baseline, split into where it looked
+(NBV − nominal yaws on one run's path and capture schedule) and where it drove (the NBV run's
+path and schedule − the baseline's under one yaw rule), each both ways round (looked on the
+baseline's path + drove with NBV yaws = the total, and so do the other two); the two maps around
+one path; and the two paths on one map (the AV@R safety the ablation reads on each run's own
+map, on a common map instead). `summarize_diagnosis` tests each per (scene, preset, pair)
+(`stats.paired_test`); `diagnosis_markdown` writes the tables (a section of claims.md).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 import traceback
@@ -44,7 +46,7 @@ from drake_riskview.evaluation.replay import YawRule, replay_run
 from drake_riskview.evaluation.spec import Job, job_scenario
 from drake_riskview.evaluation.stats import finite, finite_mean, paired_test
 from drake_riskview.evaluation.tables import markdown_table
-from drake_riskview.evaluation.variants import Variant
+from drake_riskview.evaluation.variants import BASELINE, Variant, as_variant
 from drake_riskview.interrupts import describe, interrupt_in
 from drake_riskview.observed import ObservedSpace
 from drake_riskview.report import SceneTruth, save_keyframe_table, scene_truth
@@ -57,13 +59,12 @@ DIAGNOSIS = "diagnosis"  # the `Job.variant` of a diagnosis job
 # The ruler's keys that measure a map around a path (not the oracle's, which read the path only).
 MAP_KEYS = tuple(k for k in RULER_KEYS if k.startswith("gt_"))
 SAFETY_KEYS = ("safety_avar_mean_m", "safety_avar_min_m")
+NBV, BASE = "nbv", "baseline"  # the two runs of a diagnosis
 # entry -> (the run whose final map, the run whose executed path)
-CROSS = {"ours": (Variant.OURS, Variant.OURS), "nominal": (Variant.NOMINAL, Variant.NOMINAL),
-         "ours_map_nominal_path": (Variant.OURS, Variant.NOMINAL),
-         "nominal_map_ours_path": (Variant.NOMINAL, Variant.OURS)}
+CROSS = {NBV: (NBV, NBV), BASE: (BASE, BASE), "nbv_map_baseline_path": (NBV, BASE),
+         "baseline_map_nbv_path": (BASE, NBV)}
 # entry -> (the run whose captures are replayed, around its own path; the replay's yaw rule)
-REPLAYS = {"nominal_path_nbv_yaws": (Variant.NOMINAL, YawRule.NBV),
-           "ours_path_nominal_yaws": (Variant.OURS, YawRule.NOMINAL)}
+REPLAYS = {"baseline_path_nbv_yaws": (BASE, YawRule.NBV), "nbv_path_baseline_yaws": (NBV, YawRule.NOMINAL)}
 
 
 @dataclass(frozen=True)
@@ -77,24 +78,24 @@ class Contrast:
 
 
 CONTRASTS = (
-    Contrast("total", "ours − nominal", "ours", "nominal"),
-    Contrast("looked_on_nominal_path", "looked (nominal's path)", "nominal_path_nbv_yaws", "nominal"),
-    Contrast("looked_on_ours_path", "looked (ours' path)", "ours", "ours_path_nominal_yaws"),
-    Contrast("drove_with_nominal_yaws", "drove (nominal yaws)", "ours_path_nominal_yaws", "nominal"),
-    Contrast("drove_with_nbv_yaws", "drove (NBV yaws)", "ours", "nominal_path_nbv_yaws"),
-    Contrast("maps_on_ours_path", "maps (ours' path)", "ours", "nominal_map_ours_path"),
-    Contrast("maps_on_nominal_path", "maps (nominal's path)", "ours_map_nominal_path", "nominal"),
-    Contrast("paths_on_ours_map", "paths (ours' map)", "ours", "ours_map_nominal_path"),
-    Contrast("paths_on_nominal_map", "paths (nominal's map)", "nominal_map_ours_path", "nominal"),
+    Contrast("total", "NBV − baseline", NBV, BASE),
+    Contrast("looked_on_baseline_path", "looked (baseline's path)", "baseline_path_nbv_yaws", BASE),
+    Contrast("looked_on_nbv_path", "looked (NBV's path)", NBV, "nbv_path_baseline_yaws"),
+    Contrast("drove_with_nominal_yaws", "drove (nominal yaws)", "nbv_path_baseline_yaws", BASE),
+    Contrast("drove_with_nbv_yaws", "drove (NBV yaws)", NBV, "baseline_path_nbv_yaws"),
+    Contrast("maps_on_nbv_path", "maps (NBV's path)", NBV, "baseline_map_nbv_path"),
+    Contrast("maps_on_baseline_path", "maps (baseline's path)", "nbv_map_baseline_path", BASE),
+    Contrast("paths_on_nbv_map", "paths (NBV's map)", NBV, "nbv_map_baseline_path"),
+    Contrast("paths_on_baseline_map", "paths (baseline's map)", "baseline_map_nbv_path", BASE),
 )
-_MAP_SPLIT = ("total", "looked_on_nominal_path", "looked_on_ours_path", "drove_with_nominal_yaws",
-              "drove_with_nbv_yaws", "maps_on_ours_path", "maps_on_nominal_path")
+_MAP_SPLIT = ("total", "looked_on_baseline_path", "looked_on_nbv_path", "drove_with_nominal_yaws",
+              "drove_with_nbv_yaws", "maps_on_nbv_path", "maps_on_baseline_path")
 # The tables of claims.md's diagnosis section: (metric, label, the contrasts shown).
 TABLES = (
     ("gt_surface_missed_frac", "true surface missed (fraction)", _MAP_SPLIT),
     ("gt_alpha_mae_m", "risk error |α − c_true| (m)", _MAP_SPLIT),
     ("gt_false_safe_rate", "false-safe rate", _MAP_SPLIT),
-    ("safety_avar_mean_m", "AV@R mean along the path (m)", ("total", "paths_on_ours_map", "paths_on_nominal_map")),
+    ("safety_avar_mean_m", "AV@R mean along the path (m)", ("total", "paths_on_nbv_map", "paths_on_baseline_map")),
 )
 SUMMARY_METRICS = ("gt_surface_missed_frac", "gt_alpha_mae_m", "gt_false_safe_rate", "gt_alpha_bias_m",
                    "gt_false_unsafe_rate", "gt_floater_frac", "gt_surface_completeness_m", *SAFETY_KEYS)
@@ -102,29 +103,43 @@ SUMMARY_METRICS = ("gt_surface_missed_frac", "gt_alpha_mae_m", "gt_false_safe_ra
 
 @dataclass
 class DiagnosisJob(Job):
-    """The diagnosis of one (scene, preset, seed): the folders of its "ours" and "nominal" runs
-    (the scenario is theirs: the two differ in the view rule only); `inputs` digests their
-    records, so a run made again makes the diagnosis again."""
+    """The diagnosis of one (scene, preset, seed) for NBV variant `nbv_variant` and its
+    `baseline`: their run folders and the baseline's scenario (`scenario_yaml` is the NBV
+    variant's); `inputs` digests both records, so a run made again makes the diagnosis again."""
 
-    ours_dir: str = ""
-    nominal_dir: str = ""
+    nbv_variant: str = ""
+    baseline: str = ""
+    nbv_dir: str = ""
+    baseline_dir: str = ""
+    baseline_yaml: str = ""
+
+
+def diagnosis_pairs(variants) -> list[tuple[Variant, Variant]]:
+    """(NBV variant, its baseline) for each `variants.BASELINE` pair among `variants` (names)."""
+    present = set(variants)
+    return [(v, b) for v, b in BASELINE.items() if v.value in present and b.value in present]
 
 
 def diagnosis_jobs(jobs: list[Job], records: list[dict], out_dir) -> list[DiagnosisJob]:
-    """One `DiagnosisJob` per (scene, preset, seed) whose "ours" and "nominal" records both
-    finished, in the order of `jobs`; each writes into ``<out_dir>/diagnosis/<scene>_<preset>_s<seed>``."""
+    """One `DiagnosisJob` per NBV job whose record and its baseline's (`variants.BASELINE`, the
+    same scene, preset and seed) both finished, in the order of `jobs`; each writes into
+    ``<out_dir>/diagnosis/<scene>_<variant>_<preset>_s<seed>``."""
     recs = {(r["scene"], r.get("variant"), r.get("preset"), r["seed"]): r for r in records if finished(r)}
+    by_key = {(j.scene, j.variant, j.preset, j.seed): j for j in jobs}
     out = []
-    for j in jobs:
-        ours, nominal = (recs.get((j.scene, v.value, j.preset, j.seed)) for v in (Variant.OURS, Variant.NOMINAL))
-        if j.variant != Variant.OURS.value or ours is None or nominal is None:
-            continue
-        digest = hashlib.sha256((checksum(ours) + checksum(nominal)).encode()).hexdigest()[:16]
-        out.append(DiagnosisJob(
-            scene=j.scene, seed=j.seed, preset=j.preset, variant=DIAGNOSIS, scenario_yaml=j.scenario_yaml,
-            source_dir=j.source_dir, eval_cfg=j.eval_cfg, inputs=digest, ours_dir=ours["out_dir"],
-            nominal_dir=nominal["out_dir"],
-            out_dir=str(Path(out_dir).resolve() / DIAGNOSIS / f"{j.scene}_{j.preset}_s{j.seed}")))
+    for v, base in diagnosis_pairs({j.variant for j in jobs}):
+        for j in (j for j in jobs if j.variant == v.value):
+            key = (j.scene, base.value, j.preset, j.seed)
+            nbv, baseline = recs.get((j.scene, v.value, j.preset, j.seed)), recs.get(key)
+            if nbv is None or baseline is None:
+                continue
+            digest = hashlib.sha256((checksum(nbv) + checksum(baseline)).encode()).hexdigest()[:16]
+            name = f"{j.scene}_{v.value}_{j.preset}_s{j.seed}"
+            out.append(DiagnosisJob(
+                scene=j.scene, seed=j.seed, preset=j.preset, variant=f"{DIAGNOSIS}_{v.value}",
+                scenario_yaml=j.scenario_yaml, source_dir=j.source_dir, eval_cfg=j.eval_cfg, inputs=digest,
+                nbv_variant=v.value, baseline=base.value, nbv_dir=nbv["out_dir"], baseline_dir=baseline["out_dir"],
+                baseline_yaml=by_key[key].scenario_yaml, out_dir=str(Path(out_dir).resolve() / DIAGNOSIS / name)))
     return out
 
 
@@ -165,24 +180,27 @@ def score_map(scenario, truth: SceneTruth, gmap, observed, path_xy: np.ndarray, 
     return {**out, **{k: ruler[k] for k in MAP_KEYS}, **{k: safety.get(k) for k in SAFETY_KEYS}}
 
 
-def diagnosis_entries(scenario, run_dirs: dict[Variant, str], out: Path) -> dict[str, dict]:
-    """The six entries (module docstring) of the runs `run_dirs` ({OURS: folder, NOMINAL:
-    folder}, runs of `scenario`); each replay's map and keyframes go into `out`
-    (``<entry>_map.ply``, ``<entry>_keyframes.csv/.npy``)."""
-    geometry = scene_geometry(scenario)
-    truth = scene_truth(scenario, geometry)
+def diagnosis_entries(scenarios: dict[str, object], run_dirs: dict[str, str], nbv_variant: Variant,
+                      out: Path) -> dict[str, dict]:
+    """The six entries (module docstring) of the runs `run_dirs` ({NBV: folder, BASE: folder},
+    runs of `scenarios` {NBV: its scenario, BASE: the baseline's}; one scene); the NBV yaws
+    are `nbv_variant`'s with its scenario's NBV settings. Each replay's map and keyframes go
+    into `out` (``<entry>_map.ply``, ``<entry>_keyframes.csv/.npy``)."""
+    geometry = scene_geometry(scenarios[NBV])
+    truth = scene_truth(scenarios[NBV], geometry)
     if truth.clearance_fn is None:
         raise RuntimeError(f"no ground truth: {'; '.join(truth.errors)}")
-    grid3 = risk_grid(scenario, geometry.bounds_min, geometry.bounds_max)
-    runs = {v: read_run(d, scenario, grid3) for v, d in run_dirs.items()}
-    entries = {name: score_map(scenario, truth, runs[m].gmap, runs[m].observed, runs[p].path, grid3)
+    grid3 = risk_grid(scenarios[NBV], geometry.bounds_min, geometry.bounds_max)
+    runs = {r: read_run(d, scenarios[r], grid3) for r, d in run_dirs.items()}
+    entries = {name: score_map(scenarios[m], truth, runs[m].gmap, runs[m].observed, runs[p].path, grid3)
                for name, (m, p) in CROSS.items()}
-    for name, (v, rule) in REPLAYS.items():
-        rep, source = replay_run(scenario, run_dirs[v], rule, geometry=geometry)
+    for name, (r, rule) in REPLAYS.items():
+        rep, source = replay_run(scenarios[r], run_dirs[r], rule, geometry=geometry, variant=nbv_variant,
+                                 nbv_scenario=scenarios[NBV])
         if len(rep.handle.gmap):
             save_ply(rep.handle.gmap, out / f"{name}_map.ply", sh_degree=VIEWER_SH_DEGREE)
         save_keyframe_table(rep.keyframes, out, f"{name}_keyframes")
-        entries[name] = {**score_map(scenario, truth, rep.handle.gmap, rep.handle.observed, runs[v].path, grid3),
+        entries[name] = {**score_map(scenarios[r], truth, rep.handle.gmap, rep.handle.observed, runs[r].path, grid3),
                          "yaw_change_mean_rad": rep.yaw_change_mean_rad(source)}
     return entries
 
@@ -192,13 +210,13 @@ def diagnose(job: DiagnosisJob) -> dict:
     state "done"; written to diagnosis.json in its folder); never raises: a failure is recorded,
     an interrupt (also one handed back wrapped) gives an interrupted record."""
     t0 = time.perf_counter()
-    rec = new_record(job, entries={})
+    rec = new_record(job, nbv_variant=job.nbv_variant, baseline=job.baseline, entries={})
     torch.set_num_threads(max(1, int(job.eval_cfg.torch_threads)))
     try:
-        scenario = job_scenario(job)
-        rec["sensing"] = scenario.sensing.profile
-        rec["entries"] = diagnosis_entries(scenario, {Variant.OURS: job.ours_dir, Variant.NOMINAL: job.nominal_dir},
-                                           Path(job.out_dir))
+        scenarios = {NBV: job_scenario(job), BASE: job_scenario(dataclasses.replace(job, scenario_yaml=job.baseline_yaml))}
+        rec["sensing"] = scenarios[NBV].sensing.profile
+        rec["entries"] = diagnosis_entries(scenarios, {NBV: job.nbv_dir, BASE: job.baseline_dir},
+                                           as_variant(job.nbv_variant), Path(job.out_dir))
         rec["status"], rec["reason"] = RunState.DONE.value, "scored"
     except BaseException as e:
         stop = interrupt_in(e)
@@ -227,14 +245,14 @@ def contrast_value(record: dict, contrast: Contrast, metric: str) -> float | Non
 
 
 def summarize_diagnosis(records: list[dict]) -> list[dict]:
-    """Per (scene, preset) of the finished diagnosis records: the seeds, the mean yaw change of
+    """Per (scene, preset, NBV variant, baseline) of the finished diagnosis records: the seeds, the mean yaw change of
     each replay's waypoint views, and per contrast and `SUMMARY_METRICS` metric the
     `stats.paired_test` of its per-seed values (with the ``values``)."""
     cells: dict[tuple, list[dict]] = {}
     for r in records:
-        cells.setdefault((r["scene"], r.get("preset", "default")), []).append(r)
+        cells.setdefault((r["scene"], r.get("preset", "default"), r.get("nbv_variant"), r.get("baseline")), []).append(r)
     out = []
-    for (scene, preset), rs in cells.items():
+    for (scene, preset, nbv, baseline), rs in cells.items():
         ok = sorted((r for r in rs if finished(r)), key=lambda r: r["seed"])
         contrasts = {}
         for c in CONTRASTS:
@@ -242,7 +260,7 @@ def summarize_diagnosis(records: list[dict]) -> list[dict]:
             contrasts[c.name] = {m: {**paired_test(v), "values": v} for m, v in values.items()}
         yaw = {name: finite_mean((r["entries"].get(name) or {}).get("yaw_change_mean_rad") for r in ok)
                for name in REPLAYS}
-        out.append({"scene": scene, "preset": preset, "sensing": ", ".join(sorted({str(r.get("sensing")) for r in ok})),
+        out.append({"scene": scene, "preset": preset, "nbv_variant": nbv, "baseline": baseline, "sensing": ", ".join(sorted({str(r.get("sensing")) for r in ok})),
                     "n_seeds": len(ok), "n_failed": len(rs) - len(ok), "seeds": [r["seed"] for r in ok],
                     "yaw_change_mean_rad": yaw, "contrasts": contrasts})
     return out
@@ -257,28 +275,30 @@ def _cell_text(t: dict) -> str:
 
 
 _INTRO = (
-    "Per seed, six (map, path) entries are scored like each run's own map (the ruler's map measures "
-    "around the path, AV@R safety along it): ours and nominal (the closed loops), each map around the "
-    "other's path (ours_map_nominal_path, nominal_map_ours_path), and each run's captures replayed open "
-    "loop with the other yaw rule (nominal_path_nbv_yaws: nominal's schedule with the NBV choosing the "
-    "waypoint views on the replay's map; ours_path_nominal_yaws: ours' schedule at nominal heading; "
+    "Per seed, an NBV variant and its nominal-heading baseline (variants.BASELINE) are scored in six "
+    "(map, path) entries like each run's own map (the ruler's map measures around the path, AV@R safety "
+    "along it): nbv and baseline (the closed loops), each map around the other's path "
+    "(nbv_map_baseline_path, baseline_map_nbv_path), and each run's captures replayed open loop with the "
+    "other yaw rule (baseline_path_nbv_yaws: the baseline's schedule with the NBV choosing the waypoint "
+    "views on the replay's map; nbv_path_baseline_yaws: the NBV run's schedule at nominal heading; "
     "evaluation/replay.py). \"looked\" is the effect of the yaws on one path, \"drove\" the effect of the "
     "path and its capture schedule under one yaw rule; either looked plus the other drove is the total.\n")
 _LEGEND = {c.name: f"{c.label}: {c.plus} − {c.minus}" for c in CONTRASTS}
 
 
 def diagnosis_markdown(cells: list[dict]) -> str:
-    """claims.md's diagnosis section: per `TABLES` metric one row per (scene, preset) with
+    """claims.md's diagnosis section: per `TABLES` metric one row per (scene, preset, pair) with
     each contrast's mean [95 % interval] over seeds and its two-sided p-value (unadjusted:
     the split explains the claims, it is not a family of its own)."""
     lines = ["## Diagnosis: where it drove, where it looked\n", _INTRO,
              "Contrasts (per seed, then mean [95 % CI], p): " + "; ".join(_LEGEND.values()) + ".\n"]
     for metric, label, shown in TABLES:
-        rows = [{"scene": c["scene"], "preset": c["preset"], "seeds": c["n_seeds"],
+        rows = [{"scene": c["scene"], "preset": c["preset"], "NBV vs baseline": f"{c['nbv_variant']} vs {c['baseline']}",
+                 "seeds": c["n_seeds"],
                  **{next(x.label for x in CONTRASTS if x.name == n): _cell_text(c["contrasts"][n][metric])
                     for n in shown}} for c in cells]
         lines += [f"### {label}\n", markdown_table(rows)]
-    yaw = [{"scene": c["scene"], "preset": c["preset"],
+    yaw = [{"scene": c["scene"], "preset": c["preset"], "NBV vs baseline": f"{c['nbv_variant']} vs {c['baseline']}",
             **{f"{name} (rad)": "n/a" if v is None else f"{v:.3g}" for name, v in c["yaw_change_mean_rad"].items()}}
            for c in cells]
     lines += ["### Mean yaw change of the replayed waypoint views\n", markdown_table(yaw)]

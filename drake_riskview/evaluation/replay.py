@@ -164,21 +164,19 @@ class _Sensor:
 
 
 def replay_keyframes(scenario: Scenario, keyframes: np.ndarray, plans: dict[int, dict], rule: YawRule, *,
-                     geometry=None, variant: Variant = Variant.OURS) -> Replay:
+                     geometry=None, variant: Variant = Variant.OURS, nbv_scenario: Scenario | None = None) -> Replay:
     """Map `keyframes` ([N] `KEYFRAME_DTYPE` of a run of `scenario`, with the `plans` they
     served, `read_keyframes`) again with the waypoint views' yaws by `rule`; the NBV rule is
-    `variant`'s. `geometry`: the scene's `SceneGeometry` (None: parsed here)."""
+    `variant`'s with the NBV settings of `nbv_scenario` (None: `scenario`; the variant's own
+    scenario when it differs from the replayed run's, e.g. in its objective). `geometry`: the
+    scene's `SceneGeometry` (None: parsed here)."""
     rule = YawRule(rule)
     geometry = geometry if geometry is not None else scene_geometry(scenario)
     camera, X_BC = pinhole_from_config(scenario.camera), X_BC_from_config(scenario.camera)
     cores = default_cores(scenario, geometry.bounds_min, geometry.bounds_max, camera=camera, X_BC=X_BC)
-    views = None
-    if rule is YawRule.NOMINAL:
-        views = _NominalViews(plans)
-    elif rule is YawRule.NBV:
-        grid2 = risk_grid(scenario, geometry.bounds_min, geometry.bounds_max).project_2d()
-        views = _NbvViews(scenario, cores, plans, variant_cores(
-            cores, scenario, variant, scenario.nbv.seed, camera=camera, X_BC=X_BC, grid2=grid2).nbv)
+    views = _NominalViews(plans) if rule is YawRule.NOMINAL else \
+        _NbvViews(scenario, cores, plans, _nbv_rule(nbv_scenario or scenario, variant, geometry)) \
+        if rule is YawRule.NBV else None
     sensor, handle, out = _Sensor(scenario, camera, X_BC), MapHandle(*cores.make_mapping_core()), keyframes.copy()
     before = set_torch_threads(scenario.loop.torch_threads)
     try:
@@ -193,6 +191,14 @@ def replay_keyframes(scenario: Scenario, keyframes: np.ndarray, plans: dict[int,
     return Replay(handle, out)
 
 
+def _nbv_rule(scenario: Scenario, variant: Variant, geometry):
+    """The loop's NBV core of `variant` for `scenario` (`variants.variant_cores`; None: NBV off)."""
+    camera, X_BC = pinhole_from_config(scenario.camera), X_BC_from_config(scenario.camera)
+    cores = default_cores(scenario, geometry.bounds_min, geometry.bounds_max, camera=camera, X_BC=X_BC)
+    grid2 = risk_grid(scenario, geometry.bounds_min, geometry.bounds_max).project_2d()
+    return variant_cores(cores, scenario, variant, scenario.nbv.seed, camera=camera, X_BC=X_BC, grid2=grid2).nbv
+
+
 def _turn(row, target_yaw: float) -> None:
     """A keyframe row turned to view `target_yaw` (radians): its true and estimated yaw rotated
     by the change of the yaw it turned to (nothing when that is 0: the same bits). Mutates row."""
@@ -203,9 +209,10 @@ def _turn(row, target_yaw: float) -> None:
         row["est_yaw_rad"] += shift
 
 
-def replay_run(scenario: Scenario, run_dir, rule: YawRule, *, geometry=None,
-               variant: Variant = Variant.OURS) -> tuple[Replay, np.ndarray]:
+def replay_run(scenario: Scenario, run_dir, rule: YawRule, *, geometry=None, variant: Variant = Variant.OURS,
+               nbv_scenario: Scenario | None = None) -> tuple[Replay, np.ndarray]:
     """`replay_keyframes` of the run folder `run_dir` (a run of `scenario`);
     -> (the replay, the run's own keyframes)."""
     keyframes, plans = read_keyframes(run_dir)
-    return replay_keyframes(scenario, keyframes, plans, rule, geometry=geometry, variant=variant), keyframes
+    return replay_keyframes(scenario, keyframes, plans, rule, geometry=geometry, variant=variant,
+                            nbv_scenario=nbv_scenario), keyframes

@@ -35,7 +35,7 @@ from drake_riskview.config import (
     validate_spec,
 )
 from drake_riskview.errors import ConfigError, cut
-from drake_riskview.evaluation.variants import VARIANT_OVERRIDES, as_variant
+from drake_riskview.evaluation.variants import BASELINE, VARIANT_OVERRIDES, as_variant
 
 BENCHMARKS_DIR = MODELS_DIR / "benchmarks"
 DEFAULT_SPEC = BENCHMARKS_DIR / "paper.yaml"
@@ -58,11 +58,21 @@ def load_spec(path=None) -> BenchmarkSpec:
         raise ConfigError(f"cannot read benchmark spec {path}: {cut(str(e))}\n(check the keys against "
                           f"BenchmarkSpec / BenchmarkScene / EvalConfig in drake_riskview/config.py)") from None
     validate_spec(spec, str(path))
+    _check_diagnosis(spec, str(path))
     spec_dir = str(path.resolve().parent)
     for s in spec.scenes:  # scenario paths are relative to the spec file
         if s.scenario and not s.scenario.startswith("package://") and not Path(s.scenario).is_absolute():
             s.scenario = str(Path(spec_dir) / s.scenario)
     return spec
+
+
+def _check_diagnosis(spec: BenchmarkSpec, where: str) -> None:
+    """``diagnosis: true`` needs an NBV variant and its baseline (`variants.BASELINE`) in the spec."""
+    present = set(spec.variants)
+    if spec.diagnosis and not any(v.value in present and b.value in present for v, b in BASELINE.items()):
+        pairs = ", ".join(f"{v.value} with {b.value}" for v, b in BASELINE.items())
+        raise ConfigError(f"benchmark spec {where}: diagnosis: true compares an NBV variant with its baseline "
+                          f"({pairs}), but variants are {spec.variants}; add a pair or set diagnosis: false")
 
 
 def merge_yaml(obj, schema, text: str, what: str):
