@@ -260,8 +260,11 @@ def test_benchmark_exits_3_when_a_run_failed(tmp_path, monkeypatch):
     from drake_riskview.evaluation import benchmark
 
     records = [{"status": "goal_reached", "error": ""}, {"status": "failed", "error": "boom"}]
+    diagnosis = []
     monkeypatch.setattr(benchmark, "run_benchmark", lambda spec, out, **kw: {
-        "records": records, "tables": {"failures": records[1:]}, "files": {}})
+        "records": records, "diagnosis": diagnosis, "tables": {"failures": records[1:]}, "files": {}})
     assert cli.main(["benchmark", "--out", str(tmp_path), "--no-progress"]) == 3
     records[1] = {"status": "unreachable", "error": ""}
     assert cli.main(["benchmark", "--out", str(tmp_path), "--no-progress"]) == 0
+    diagnosis.append({"status": "failed", "error": "no map.ply"})  # a diagnosis job that failed
+    assert cli.main(["benchmark", "--out", str(tmp_path), "--no-progress"]) == 3

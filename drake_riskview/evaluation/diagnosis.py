@@ -46,7 +46,7 @@ from drake_riskview.evaluation.replay import YawRule, replay_run
 from drake_riskview.evaluation.spec import Job, job_scenario
 from drake_riskview.evaluation.stats import finite, finite_mean, paired_test
 from drake_riskview.evaluation.tables import markdown_table
-from drake_riskview.evaluation.variants import BASELINE, Variant, as_variant
+from drake_riskview.evaluation.variants import Variant, as_variant, baseline_pairs
 from drake_riskview.interrupts import describe, interrupt_in
 from drake_riskview.observed import ObservedSpace
 from drake_riskview.report import SceneTruth, save_keyframe_table, scene_truth
@@ -114,20 +114,15 @@ class DiagnosisJob(Job):
     baseline_yaml: str = ""
 
 
-def diagnosis_pairs(variants) -> list[tuple[Variant, Variant]]:
-    """(NBV variant, its baseline) for each `variants.BASELINE` pair among `variants` (names)."""
-    present = set(variants)
-    return [(v, b) for v, b in BASELINE.items() if v.value in present and b.value in present]
-
-
 def diagnosis_jobs(jobs: list[Job], records: list[dict], out_dir) -> list[DiagnosisJob]:
     """One `DiagnosisJob` per NBV job whose record and its baseline's (`variants.BASELINE`, the
-    same scene, preset and seed) both finished, in the order of `jobs`; each writes into
+    same scene, preset and seed) both finished, pair by pair (`variants.baseline_pairs`), each
+    in the order of `jobs`; each writes into
     ``<out_dir>/diagnosis/<scene>_<variant>_<preset>_s<seed>``."""
     recs = {(r["scene"], r.get("variant"), r.get("preset"), r["seed"]): r for r in records if finished(r)}
     by_key = {(j.scene, j.variant, j.preset, j.seed): j for j in jobs}
     out = []
-    for v, base in diagnosis_pairs({j.variant for j in jobs}):
+    for v, base in baseline_pairs({j.variant for j in jobs}):
         for j in (j for j in jobs if j.variant == v.value):
             key = (j.scene, base.value, j.preset, j.seed)
             nbv, baseline = recs.get((j.scene, v.value, j.preset, j.seed)), recs.get(key)

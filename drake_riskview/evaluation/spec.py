@@ -35,7 +35,7 @@ from drake_riskview.config import (
     validate_spec,
 )
 from drake_riskview.errors import ConfigError, cut
-from drake_riskview.evaluation.variants import BASELINE, VARIANT_OVERRIDES, as_variant
+from drake_riskview.evaluation.variants import BASELINE, VARIANT_OVERRIDES, as_variant, baseline_pairs
 
 BENCHMARKS_DIR = MODELS_DIR / "benchmarks"
 DEFAULT_SPEC = BENCHMARKS_DIR / "paper.yaml"
@@ -68,8 +68,7 @@ def load_spec(path=None) -> BenchmarkSpec:
 
 def _check_diagnosis(spec: BenchmarkSpec, where: str) -> None:
     """``diagnosis: true`` needs an NBV variant and its baseline (`variants.BASELINE`) in the spec."""
-    present = set(spec.variants)
-    if spec.diagnosis and not any(v.value in present and b.value in present for v, b in BASELINE.items()):
+    if spec.diagnosis and not baseline_pairs(spec.variants):
         pairs = ", ".join(f"{v.value} with {b.value}" for v, b in BASELINE.items())
         raise ConfigError(f"benchmark spec {where}: diagnosis: true compares an NBV variant with its baseline "
                           f"({pairs}), but variants are {spec.variants}; add a pair or set diagnosis: false")

@@ -61,6 +61,15 @@ BASELINE = {
     Variant.OURS_COVERAGE: Variant.NOMINAL, Variant.OURS_COVERAGE_FORWARD: Variant.NOMINAL,
     Variant.OURS_DRIVE: Variant.NOMINAL_DRIVE, Variant.OURS_COVERAGE_DRIVE: Variant.NOMINAL_DRIVE,
 }
+
+
+def baseline_pairs(names) -> list[tuple[Variant, Variant]]:
+    """(NBV variant, its baseline) for each `BASELINE` pair whose two variants are among
+    `names` (variant names), in `BASELINE`'s order."""
+    present = set(names)
+    return [(v, b) for v, b in BASELINE.items() if v.value in present and b.value in present]
+
+
 # The variants that differ from "ours" only in the view rule (re-scored on the final map).
 PLAIN_VIEW_RULE_VARIANTS = (Variant.OURS, Variant.NOMINAL, Variant.RANDOM, Variant.SWEEP36,
                             Variant.GLOBAL_FISHERRF)
