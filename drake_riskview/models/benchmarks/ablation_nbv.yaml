@@ -9,6 +9,7 @@ presets: [default, paper, paper_scaled]
 variants: [ours, nominal, random, sweep36]
 variant_seeds: {random: 3, sweep36: 3}
 max_wall_time_per_run: 420.0
+diagnosis: true  # cross-map scoring and the two replays of each ours/nominal pair
 overrides: "{sensing: {profile: rgbd_realistic}}"
 scenes:
   - {name: default_apartment, scenario: ../scenarios/default_apartment.yaml}

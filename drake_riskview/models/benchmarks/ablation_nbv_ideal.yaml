@@ -7,6 +7,7 @@ seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
 presets: [default, paper_scaled]
 variants: [ours, nominal]
 max_wall_time_per_run: 420.0
+diagnosis: true  # cross-map scoring and the two replays of each ours/nominal pair
 scenes:
   - {name: default_apartment, scenario: ../scenarios/default_apartment.yaml}
   - {name: office, scenario: ../scenarios/office.yaml}
