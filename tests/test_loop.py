@@ -75,7 +75,7 @@ def test_closed_loop_reaches_goal_safely(tmp_path):
 def test_the_coverage_objective_with_the_forward_view_reaches_the_goal(tmp_path):
     """nbv.objective fisher_coverage with loop.capture_forward through the whole loop: the goal,
     no collision, and a forward keyframe besides the NBV's at each waypoint where it looked away
-    from the path (base_motion's test counts them exactly)."""
+    from the path."""
     sc = _fast(load_scenario(SCENARIOS_DIR / "tiny_room.yaml"), nbv=True)
     sc.reference_waypoints = CUTS_CLOSE
     sc.nbv.objective, sc.loop.capture_forward = "fisher_coverage", True
@@ -83,9 +83,10 @@ def test_the_coverage_objective_with_the_forward_view_reaches_the_goal(tmp_path)
     assert m["goal_reached"] is True and m["collisions"] == 0
     rows = np.genfromtxt(tmp_path / "nbv.csv", delimiter=",", names=True)
     away = np.abs(np.angle(np.exp(1j * (rows["yaw_rad"] - rows["nominal_yaw_rad"])))) > sc.loop.yaw_tolerance
+    kinds = np.genfromtxt(tmp_path / "keyframes.csv", delimiter=",", names=True, dtype=None,
+                          encoding="utf-8")["kind"]
     assert away.sum() >= 1
-    # Seed views, one NBV view per waypoint, a forward view where it looked away (+ look-arounds).
-    assert m["keyframes"] >= sc.loop.seed_views + m["nbv_views"] + int(away.sum())
+    assert (kinds == "waypoint").sum() == m["nbv_views"] and (kinds == "forward").sum() == away.sum()
 
 
 @pytest.mark.slow
