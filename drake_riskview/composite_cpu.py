@@ -407,11 +407,12 @@ def _channel_dl_dw(fs, s, c, bg):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, pixels, Hd):
+def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, want, pixels, Hd):
     """Hd [n, nθ + 4] float64 += Σ_pixels Σ_c cw[c] (∂out_c/∂θ)² per splat row over the pixels
     [pixels[0], pixels[1]), θ = the columns of jac [n, 6, nθ] (∂(u, v, A, B, C, z)/∂θ), then
     opacity and the 3 colours. A pair's gradient in channel c is ∂α-term g_maha_c · E + (depth
-    channel) w · ∂z/∂θ, where E = Σ_a ∂maha/∂q_a · ∂q_a/∂θ is the same for every channel."""
+    channel) w · ∂z/∂θ, where E = Σ_a ∂maha/∂q_a · ∂q_a/∂θ is the same for every channel.
+    Rows s with want[s] false composite (they occlude) but get no Fisher (their jac is unread)."""
     n_theta = jac.shape[2]
     p0, p1 = pixels[0], pixels[1]
     most = int(np.max(offsets[p0 + 1 : p1 + 1] - offsets[p0:p1])) if p1 > p0 else 0
@@ -437,6 +438,10 @@ def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, pixels, Hd):
             s, j = sid[i], i - first
             alpha, gauss, dx, dy, T = keep[j, 0], keep[j, 1], keep[j, 2], keep[j, 3], keep[j, 4]
             w = alpha * T
+            if not want[s]:
+                for c in range(4):
+                    done[c] += w * _channel_dl_dw(fs, s, c, bg)
+                continue
             # ∂maha/∂(u, v, A, B, C) chained to θ (g_maha multiplies it per channel).
             e0 = -2.0 * (fs[s, 2] * dx + fs[s, 3] * dy)
             e1 = -2.0 * (fs[s, 3] * dx + fs[s, 4] * dy)
@@ -469,14 +474,17 @@ def fisher_pairs(
     background: np.ndarray,  # [3] RGB the image composites over
     channel_weights: np.ndarray,  # [4] weights of R, G, B and depth
     W: int, sigma_extent: float, min_alpha: float, max_alpha: float, min_transmittance: float,
+    want: np.ndarray | None = None,  # [n] bool, the rows whose Fisher is wanted; None = all
 ) -> np.ndarray:
     """[n, nθ + 4] float64 Fisher diagonal Σ_pixels Σ_c w_c (∂out_pc/∂q)² per splat: for the nθ
     parameters of jac (chained through the projection), the opacity and the 3 colours (summed
-    per pixel band, added in band order)."""
+    per pixel band, added in band order). Rows outside `want` are 0 (they still occlude: the
+    wanted rows' values are those of the full pass, bit for bit)."""
     fs, P = np.ascontiguousarray(feats.T), offsets.shape[0] - 1
+    want = np.ones(fs.shape[0], np.bool_) if want is None else np.ascontiguousarray(want, np.bool_)
     args = (fs, sid, offsets, int(W), *_pair_constants(fs, W, P, sigma_extent, min_alpha, max_alpha),
             float(min_transmittance), np.asarray(background, np.float64),
-            np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac))
+            np.asarray(channel_weights, np.float64), np.ascontiguousarray(jac), want)
     return _part_sums(_fisher_kernel, args, _pixel_bands(offsets), (feats.shape[1], jac.shape[2] + 4))
 
 

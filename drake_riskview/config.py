@@ -125,7 +125,7 @@ class SensingProfile(enum.Enum):
 SCENE_KINDS = ("apartment", "office", "procedural", "house", "yard", "mesh", "sdf")
 FILE_SCENE_KINDS = ("mesh", "sdf")  # scene kinds read from scene.file
 NBV_PARAM_SETS = ("fast", "full")
-NBV_SOLVERS = ("gradient", "snopt", "ipopt", "nlopt")
+NBV_SOLVERS = ("bracket", "gradient", "snopt", "ipopt", "nlopt")
 NBV_MP_FORMULATIONS = ("angle", "circle")
 RENDER_BACKENDS = ("auto", "torch", "gsplat")
 
@@ -371,13 +371,20 @@ class NbvConfig:
     weight_b: float = 0.5  # 1 / metres
     unreachable_distance: float = -1.0  # metres for splats with no graph path; < 0 = Euclidean
     render_scale: float = 0.5  # NBV renders at this fraction of the camera resolution
-    solver: str = "gradient"  # one of NBV_SOLVERS
+    # One of NBV_SOLVERS. "bracket" (nbv._bracket_search): from the best starts, a climb to a
+    # bracket of the peak and a kink (V) model of it, no gradient. It replaced "gradient"
+    # (Riemannian gradient ascent, the paper's; presets/paper.yaml keeps it) as the default: on
+    # the NBV benchmark it reaches the dense sweep's optimum in about a third of the
+    # evaluations, under half a 36-bin sweep's time (scripts/bench.sh nbv).
+    solver: str = "bracket"
     seeds: int = 4  # multi-start yaws
-    refine_top: int = 2  # how many of the best starts are refined by ascent
-    step_size: float = 0.5  # η, radians per unit normalised gradient
-    min_step: float = 2e-3  # radians: backtracking gives up below this step
+    refine_top: int = 2  # how many of the best starts are refined
+    step_size: float = 0.5  # radians: η of the gradient ascent; the bracket's climbing step
+    # Radians: the gradient ascent's backtracking gives up below this step; the bracket search
+    # splits no interval narrower.
+    min_step: float = 2e-3
     armijo: float = 1e-4  # sufficient-increase constant of the backtracking line search
-    max_iterations: int = 10
+    max_iterations: int = 10  # iterations of a gradient ascent run; evaluations of a bracket run
     # ∂EIG/∂yaw of the ascent (YawGradient): "central_difference" costs two compiled Fisher
     # evaluations, a few times cheaper than "autograd" (exact, through torch's create_graph);
     # they agree to O(h²) where the EIG is smooth (a step of h moves a pixel by h·f ≪ 1 px).
@@ -392,7 +399,13 @@ class NbvConfig:
     # Splats outside this multiple of the view frustum (centre direction, as gsplat's 1.3) are
     # left out of the NBV Fisher; <= 0 keeps every splat in front of the near plane.
     guard_band: float = 1.3
-    minibatch: int = 0  # 0 = all masked splats; else a random subset of this size
+    # The splat budget of one view (nbv.Minibatch): 0 = every masked splat in view (the exact
+    # sum); else the search scores its views on an importance sample of them (Poisson sampling,
+    # probability ∝ proximity weight / prior, Horvitz–Thompson estimate) of at most this many,
+    # the smallest whose relative standard error at the nominal view is minibatch_rse (0: always
+    # minibatch). The nominal and the chosen view are scored exactly.
+    minibatch: int = 0
+    minibatch_rse: float = 0.02
     optimize_pitch: bool = False
     pitch_limit: float = math.radians(20.0)  # radians
     seed: int = 0
@@ -863,7 +876,7 @@ NONNEGATIVE_FIELDS = (
     "mapping.pose_noise_xyz", "mapping.pose_noise_rot", "planning.region_margin", "planning.proxy_radius",
     "planning.max_explore_retries", "planning.risk_penalty", "planning.mask_beta2", "planning.max_expansions",
     "nbv.lambda_c", "nbv.lambda_p", "nbv.weight_a", "nbv.weight_b", "nbv.refine_top", "nbv.min_step",
-    "nbv.armijo", "nbv.max_iterations", "nbv.min_gain", "nbv.minibatch", "nbv.pitch_limit",
+    "nbv.armijo", "nbv.max_iterations", "nbv.min_gain", "nbv.minibatch", "nbv.minibatch_rse", "nbv.pitch_limit",
     "loop.max_wall_time", "loop.seed_views", "loop.explore_views", "loop.max_plans_per_waypoint",
     "loop.max_explorations", "loop.explore_visited_radius", "loop.frontier_reach",
     "loop.risk_margin_m", "loop.risk_region_margin_m", "loop.start_free_half_size", "loop.torch_threads",

@@ -101,14 +101,43 @@ def eig(
                     f"{tuple(h.shape)}; keep map.fisher_prior aligned with the splats (select/remove/add)"
                 )
             p2 = prior_t.reshape(n, -1).detach()
-        if form is EigForm.PAPER:
-            terms = w[:, None] * (h2 + lambda_c) / (p2 + lambda_p)
-        else:
-            terms = (w[:, None] * h2 + lambda_c) / (p2 + lambda_p)
+        terms = _terms(h2, p2, w, lambda_c, lambda_p, form)
         if m is not None:
             terms = terms[m]
         total = total + terms.sum()
     return total
+
+
+def eig_terms(
+    H_new: dict[str, torch.Tensor],  # block -> [n, d_block], Fisher diagonal of the candidate view
+    H_prior: dict[str, torch.Tensor],  # block -> [n, d_block], the same rows' prior diagonal
+    weights: torch.Tensor,  # [n] proximity weights v ≥ 0 of those rows
+    lambda_c: float,
+    lambda_p: float,
+    form: EigForm = EigForm.SPLIT,
+) -> torch.Tensor:
+    """[n] the EIG of `eig` per splat row, Σ over its parameters k of the same term, so that
+    Σ_i eig_terms[i] = eig over those rows (to rounding). For estimates from a sample of the
+    splats (nbv.py's minibatch), which need each sampled splat's own term. Inputs as `eig`'s,
+    already checked by the caller (the rows it scores); keeps the autograd graph of H_new."""
+    total = None
+    for key, h in H_new.items():
+        n = h.shape[0]
+        h2 = h.reshape(n, -1)
+        prior = H_prior.get(key)
+        p2 = torch.zeros_like(h2) if prior is None else prior.reshape(n, -1).to(h2.dtype).detach()
+        t = _terms(h2, p2, weights.to(h2.dtype), lambda_c, lambda_p, form).sum(1)
+        total = t if total is None else total + t
+    return total
+
+
+def _terms(h2: torch.Tensor, p2: torch.Tensor, w: torch.Tensor, lambda_c: float, lambda_p: float,
+           form: EigForm) -> torch.Tensor:
+    """[n, d] the EIG term of each parameter (module docstring): (v H + λ_c)/(P + λ_p) ("split")
+    or v (H + λ_c)/(P + λ_p) ("paper", λ_c = λ_p = λ); h2, p2 [n, d], w [n]."""
+    if form is EigForm.PAPER:
+        return w[:, None] * (h2 + lambda_c) / (p2 + lambda_p)
+    return (w[:, None] * h2 + lambda_c) / (p2 + lambda_p)
 
 
 def _as_vector(x, n: int, name: str, dtype, device, default: float) -> torch.Tensor:

@@ -23,6 +23,9 @@ Splats not in view get zeros.
 
 from __future__ import annotations
 
+import contextlib
+
+import numpy as np
 import torch
 
 from drake_riskview import composite_cpu
@@ -42,6 +45,7 @@ from drake_riskview.render import (
     _scatter_rows,
     map_background,
     project_gaussians,
+    project_index,
     rasterize_projected,
     render_gaussians,
     splat_features,
@@ -85,13 +89,17 @@ def fisher_diagonal(
     cfg: RenderConfig | None = None,
     depth_weight: float = 1.0,
     create_graph: bool = False,
+    scored=None,  # [N] bool (tensor or array): the splats whose Fisher is wanted; None = all
 ) -> dict[str, torch.Tensor]:
     """diag(JᵀJ) of the view from X_WC per splat and parameter block (see module docstring).
 
     Returns {key: [N, d]} for the keys of `param_set`. With ``create_graph=True`` the result is
     differentiable w.r.t. ``X_WC`` (for ∂EIG/∂yaw); the map's own tensors are constants here.
     Without it, on the CPU, the per-pair chain rule runs in one compiled pass
-    (`composite_cpu.fisher_pairs`); with it, in torch ops (`_per_splat_torch`).
+    (`composite_cpu.fisher_pairs`); with it, in torch ops (`_per_splat_torch`). With `scored`,
+    every splat is rendered (it occludes the others) but only the scored ones get their Fisher
+    (the rows of the others are 0): the chain rule, the costly part, runs for those alone, and
+    their values are those of the full call.
     """
     keys = _keys(param_set)
     cw = _channel_weights(depth_weight)
@@ -99,24 +107,35 @@ def fisher_diagonal(
     dtype, dev, N = gmap.dtype, gmap.device, len(gmap)
     X_WC = torch.as_tensor(X_WC, dtype=dtype, device=dev)
     out = {k: torch.zeros(N, gmap.fisher_prior[k].shape[1], dtype=dtype, device=dev) for k in keys}
-    if N == 0:
+    scored = _scored_rows(scored, N, dev)
+    if N == 0 or (scored is not None and not bool(scored.any())):
         return out
     means = gmap.means.detach().requires_grad_(True)
     log_scales = gmap.log_scales.detach().requires_grad_("log_scales" in keys)
     quats = None if gmap.quats is None else gmap.quats.detach()
     opac, colors = gmap.opacities().detach(), gmap.colors().detach()
     bg = torch.as_tensor(map_background(gmap, cfg), dtype=dtype, device=dev)
+    thetas = [means] + ([log_scales] if "log_scales" in keys else [])
+    torch_ops = create_graph or dev.type != "cpu"
     with torch.enable_grad():
-        proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d, compiled=False)
+        # With only some splats scored (compiled path), the projection that renders needs no
+        # graph; the Jacobian comes from a projection of the scored splats alone.
+        few = scored is not None and not torch_ops
+        with torch.no_grad() if few else contextlib.nullcontext():
+            proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d,
+                                     compiled=False)
         if proj.index.shape[0] == 0:
             return out
-        jac = _projection_jacobian(proj, [means] + ([log_scales] if "log_scales" in keys else []),
-                                   create_graph)
+        want = None if scored is None else scored[proj.index]  # [n] per projected splat
+        jac = (_scored_jacobian(proj, want, means, log_scales, quats, camera, X_WC, cfg.eps2d) if few
+               else _projection_jacobian(proj, thetas, create_graph))
         o, c = opac[proj.index], colors[proj.index]
-        if create_graph or dev.type != "cpu":
+        if torch_ops:
             per_splat = _per_splat_torch(proj, o, c, jac, camera, bg, cw, cfg, create_graph)
+            if per_splat is not None and want is not None:
+                per_splat = per_splat * want[:, None].to(per_splat.dtype)
         else:
-            per_splat = _per_splat_compiled(proj, o, c, jac, camera, bg, cw, cfg)
+            per_splat = _per_splat_compiled(proj, o, c, jac, camera, bg, cw, cfg, want)
     if per_splat is None:
         return out
     n_theta = jac.shape[2]
@@ -125,6 +144,36 @@ def fisher_diagonal(
     for k in keys:
         out[k] = out[k].index_add(0, proj.index, acc[k])
     return out
+
+
+def _scored_rows(scored, n: int, device) -> torch.Tensor | None:
+    """`fisher_diagonal`'s ``scored`` as a [n] bool tensor (None stays None); InputError else."""
+    if scored is None:
+        return None
+    t = torch.as_tensor(scored if torch.is_tensor(scored) else np.asarray(scored), device=device)
+    if t.dtype != torch.bool or t.shape != (n,):
+        raise InputError(f"scored must be a bool array of shape [{n}] (one per splat), got "
+                         f"{tuple(t.shape)} {t.dtype}; pass None to score every splat")
+    return t
+
+
+def _scored_jacobian(proj, want: torch.Tensor, means, log_scales, quats, camera, X_WC,
+                     eps2d: float) -> torch.Tensor:
+    """`_projection_jacobian` [n, 6, nθ] of the splats `want` [n] bool of `proj` (the other rows
+    0), from a projection of those splats alone (`render.project_index`: row by row the same),
+    θ = means and, when ``log_scales`` requires grad, log-scales."""
+    idx = proj.index[want]
+    leaves = [means.detach()[idx].requires_grad_(True)]
+    if log_scales.requires_grad:
+        leaves.append(log_scales.detach()[idx].requires_grad_(True))
+    ls = leaves[1] if len(leaves) > 1 else log_scales.detach()[idx]
+    q = None if quats is None else quats[idx]
+    rows = torch.arange(idx.shape[0], device=idx.device)
+    sub = project_index(leaves[0], torch.exp(ls), q, camera, X_WC, eps2d, rows, compiled=False)
+    jac_sub = _projection_jacobian(sub, leaves, False)
+    jac = jac_sub.new_zeros((proj.index.shape[0],) + tuple(jac_sub.shape[1:]))
+    jac[want] = jac_sub
+    return jac
 
 
 def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -> torch.Tensor:
@@ -140,14 +189,16 @@ def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -
     return torch.cat([g[:, proj.index] for g in gs], 2).permute(1, 0, 2)  # [n, 6, nθ]
 
 
-def _per_splat_compiled(proj, opac, colors, jac, camera, bg, cw, cfg) -> torch.Tensor:
-    """[n, nθ + 4] (θ..., opacity, colour) Fisher per projected splat, compiled (no graph)."""
+def _per_splat_compiled(proj, opac, colors, jac, camera, bg, cw, cfg, want=None) -> torch.Tensor:
+    """[n, nθ + 4] (θ..., opacity, colour) Fisher per projected splat, compiled (no graph);
+    only the rows of `want` [n] bool (None: all), the others 0."""
     rules = tuple(compositing_rules(cfg).values())
     pairs = _enumerate_pairs(proj.mean2d.detach(), proj.cov2d.detach(), proj.conic.detach(),
                              opac, camera.height, camera.width, *rules[:3])
     feats = splat_features(proj, opac, colors).detach()
     H = composite_cpu.fisher_pairs(feats.numpy(), pairs.sid.numpy(), pairs.offsets.numpy(),
-                                   jac.detach().numpy(), bg.detach().numpy(), cw, camera.width, *rules)
+                                   jac.detach().numpy(), bg.detach().numpy(), cw, camera.width, *rules,
+                                   want=None if want is None else want.cpu().numpy())
     return torch.from_numpy(H).to(feats.dtype)
 
 

@@ -2,25 +2,38 @@
 
 The objective EIG(ψ[, θ]) (eig.py) renders the Fisher diagonal of the view with the base at
 ``p_WB`` and yaw ψ (fisher.py, with `candidate_camera`: ``cfg.render_scale`` of the camera
-resolution, the camera the map's Fisher prior must be accumulated with too) and is
-multimodal on S¹, so `select_view`
+resolution, the camera the map's Fisher prior must be accumulated with too); its chain rule
+runs only for the masked splats in view (`ViewObjective`). EIG is multimodal on S¹ and its
+peaks are kinks (a surface entering or leaving the frustum), so `select_view`
 
-1. evaluates a few starts: the nominal yaw and ``cfg.seeds`` more, evenly spaced on S¹ with it;
-2. refines the ``cfg.refine_top`` best by Riemannian gradient ascent on S¹ (× [−θ_max, θ_max]
-   for pitch): ψ ← wrap(ψ + t · g/|g|), the gradient g = ∂EIG/∂ψ per ``cfg.yaw_gradient``: a
-   central difference of two compiled evaluations (default), or autodiff through the renderer
-   (``create_graph=True``), t from backtracking (shrink by quadratic interpolation until
-   the step increases EIG, so every accepted step is an ascent step; the next trial step is the
-   secant-Newton step from the last two gradients, capped at ``cfg.step_size``), stopping when
-   a step's EIG gain (`step_gain`, per ``cfg.stop_rule``) falls below ``cfg.min_gain`` or t
-   below ``cfg.min_step``;
-3. returns the best view evaluated.
+1. scores a ring of starts: the nominal yaw and ``cfg.seeds`` more, evenly spaced on S¹;
+2. searches one local maximum from each of the ``cfg.refine_top`` best starts
+   (``cfg.solver``):
+   - "bracket" (default, `_bracket_search`): a start above its ring neighbours brackets a
+     peak with them; another climbs towards its higher neighbour in steps of
+     ``cfg.step_size`` until the EIG falls. Each step then scores the point of a V model of
+     the kink (the chords of the view pairs on either side, `_v_bound`; else a parabola's
+     vertex, else the golden-section point) in the interval beside the best view that may hold
+     the most, until that bound gains less than ``cfg.min_gain`` (`step_gain`, per
+     ``cfg.stop_rule``), intervals are narrower than ``cfg.min_step`` or the run has spent
+     ``cfg.max_iterations`` evaluations. No gradient. With ``cfg.optimize_pitch`` the gradient
+     ascent below then refines (yaw, pitch) from the best yaw;
+   - "gradient": Riemannian gradient ascent on S¹ (× [−θ_max, θ_max] for pitch):
+     ψ ← wrap(ψ + t · g/|g|), g = ∂EIG/∂ψ per ``cfg.yaw_gradient`` (a central difference of two
+     compiled evaluations, or autodiff through the renderer), t from backtracking (shrink by
+     quadratic interpolation until the step increases EIG; the next trial step is the
+     secant-Newton step from the last two gradients, capped at ``cfg.step_size``), stopping
+     when a step's EIG gain falls below ``cfg.min_gain`` or t below ``cfg.min_step``;
+   - "snopt", "ipopt", "nlopt": Drake's `MathematicalProgram` (the one Drake use here,
+     imported lazily) with a torch-backed AutoDiffXd cost, on the angle
+     (``cfg.mp_formulation = "angle"``) or on (c, s) with c² + s² = 1 ("circle");
+3. returns the best view scored on all masked splats.
 
-``cfg.minibatch > 0`` makes the ascent stochastic: each iteration scores a fresh random subset of
-the masked splats (scaled to the full count); the starts and each run's end point are scored on
-all masked splats. ``cfg.solver`` in {"snopt", "ipopt", "nlopt"} replaces step 2 by Drake's
-`MathematicalProgram` (the one Drake use here, imported lazily) with a torch-backed AutoDiffXd
-cost, on the angle (``cfg.mp_formulation = "angle"``) or on (c, s) with c² + s² = 1 ("circle").
+``cfg.minibatch > 0`` bounds the splats one view scores: after the nominal view (scored
+exactly), every view of the search is scored on an importance sample of the masked splats in
+view (`Minibatch`, sampling.py: Poisson sampling with probability ∝ `sampling_bound`,
+Horvitz–Thompson estimate, its variance estimated and held to ``cfg.minibatch_rse``); the
+views chosen on estimates are scored exactly at the end.
 
 Baselines for the benchmarks: `nominal_view`, `random_view`, `sweep_view` (discrete argmax over
 n yaw bins, FisherRF-style) and `global_fisherrf_view` (sweep of the unmasked, unweighted
@@ -29,6 +42,7 @@ FisherRF score).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -49,8 +63,9 @@ from drake_riskview.config import (
     one_of,
 )
 from drake_riskview.coverage import UnseenCells, coverage_gain
-from drake_riskview.eig import FISHERRF, eig
+from drake_riskview.eig import FISHERRF, eig, eig_terms
 from drake_riskview.errors import ConfigError, InputError
+from drake_riskview.sampling import inclusion_probabilities, size_for_rse
 
 
 @dataclass
@@ -60,8 +75,10 @@ class NbvResult:
     yaw, pitch: radians (yaw wrapped to (−π, π]; pitch 0 unless optimised, positive looks down).
     eig: EIG of the chosen view (masked, weighted, on all masked splats); nominal_eig: of the
     nominal view. evaluations: Fisher/EIG evaluations spent. history: one dict per evaluation
-    (yaw, pitch, eig, kind, batch); kind is "seed", "start" (where an ascent run begins), "step"
-    (an accepted ascent point), "grad", "trial" (rejected), "final", "solver" or "sweep".
+    (yaw, pitch, eig, kind, batch: the expected splats of its sample, 0 = exact, variance: of
+    its estimate, 0 when exact); kind is "seed" (the ring of starts), "bracket" (a view of the
+    bracketing search), "start" (where an ascent run begins), "step" (an accepted ascent
+    point), "grad", "trial" (rejected), "final", "solver" or "sweep".
     """
 
     yaw: float
@@ -104,7 +121,12 @@ def step_gain(f_new: float, f_old: float, nominal: float, rule: StopRule) -> flo
 class ViewObjective:
     """EIG of the view from base position ``p_WB`` as a function of (yaw, pitch), with gradients.
 
-    Counts evaluations and remembers the best view scored on all masked splats.
+    EIG = C + Σ_i T_i: C the terms no view changes (the λ terms of `eig`), T_i the view's term of
+    masked splat i (`eig.eig_terms`), 0 outside the guard band. The Fisher is rendered with every
+    splat in the guard band (they occlude) but its chain rule runs for the scored ones alone
+    (`fisher.fisher_diagonal`'s ``scored``): all masked ones, or the importance sample of a
+    `Minibatch`, whose Horvitz–Thompson estimate of Σ T_i is unbiased. Counts evaluations and
+    remembers the best view scored exactly (on all masked splats).
     """
 
     def __init__(
@@ -152,7 +174,8 @@ class ViewObjective:
         self.render_cfg = render_cfg
         if callable(prior):  # a prior computed when read, for the splats this objective reads
             prior = prior(m)
-        self.prior = prior if prior is not None else getattr(gmap, "fisher_prior", None)
+        self.prior = _prior_blocks(prior if prior is not None else getattr(gmap, "fisher_prior", None),
+                                   n, self.dtype)
         self.use_pitch = use_pitch
         self.guard_band = float(guard_band)
         self.form, self.depth_weight = EigForm(form), float(depth_weight)
@@ -164,6 +187,34 @@ class ViewObjective:
         self.best: tuple[float, float, float] | None = None  # (eig, yaw, pitch) on all masked splats
         self.masked_index = np.flatnonzero(m)
         self.coverage = coverage if coverage is not None and len(coverage) else None
+        self.constant = self._constant()
+        self.last_terms: tuple[np.ndarray, np.ndarray] | None = None  # (rows, T) of the last exact view
+
+    def _constant(self) -> float:
+        """C, the EIG of a view that informs no parameter (`eig` with H_new = 0 over the mask)."""
+        if self.masked_index.size == 0 or self.lambda_c == 0.0:
+            return 0.0
+        idx = torch.as_tensor(self.masked_index)
+        keys = fisher.PARAM_SETS[self.param_set]
+        zeros = {k: torch.zeros(idx.shape[0], self.gmap.fisher_prior[k].shape[1], dtype=self.dtype)
+                 for k in keys}
+        prior = {k: v[idx] for k, v in self.prior.items()}
+        return float(eig(zeros, prior, self.weights[idx], self.lambda_c, self.lambda_p, None, self.form))
+
+    def sampling_bound(self) -> np.ndarray:
+        """[N] b_i = v_i Σ_k 1 / (H_prior[i,k] + λ_p) over the parameters scored, 0 outside the
+        mask: splat i's view term is v_i Σ_k H_new[i,k] / (H_prior[i,k] + λ_p), so b_i is that
+        term per unit of the candidate's Fisher, large for near and little-observed splats (the
+        `Minibatch` samples ∝ b_i)."""
+        b = np.zeros(self.mask.shape[0])
+        idx = torch.as_tensor(self.masked_index)
+        total = torch.zeros(idx.shape[0], dtype=torch.float64)
+        for k in fisher.PARAM_SETS[self.param_set]:
+            d = self.gmap.fisher_prior[k].shape[1]
+            p = self.prior[k][idx].double() if k in self.prior else torch.zeros(idx.shape[0], d, dtype=torch.float64)
+            total += (1.0 / (p + self.lambda_p)).sum(1)
+        b[self.masked_index] = (self.weights[idx].double() * total).numpy()
+        return b
 
     def _in_guard_band(self, X_WC: torch.Tensor) -> np.ndarray | None:
         """Splats whose centre lies in front of the near plane and inside ``guard_band`` × the
@@ -187,86 +238,124 @@ class ViewObjective:
             return True
         return (self.lambda_c == 0.0 or self.form is EigForm.PAPER) and not bool(torch.any(self.weights[torch.as_tensor(self.masked_index)] > 0))
 
-    def _eig(self, yaw: float, pitch: float, grad: bool, subset: np.ndarray | None):
-        """(EIG tensor, [yaw, pitch] leaf tensors) of the view; differentiable when grad."""
+    def _eig(self, yaw: float, pitch: float, grad: bool, batch: Minibatch | None):
+        """(EIG tensor, its variance estimate, [yaw, pitch] leaf tensors) of the view: exact
+        (variance 0) without a batch, else the Horvitz–Thompson estimate; differentiable when grad."""
         yaw_t = torch.tensor(float(yaw), dtype=self.dtype, requires_grad=grad)
         pitch_t = torch.tensor(float(pitch), dtype=self.dtype, requires_grad=grad and self.use_pitch)
         with torch.enable_grad():
             X_WC = X_WC_torch(self.p_WB, yaw_t, self.X_BC, pitch_t if (self.use_pitch or pitch != 0.0) else None)
-            e = torch.zeros((), dtype=self.dtype) if self.masked_index.size == 0 else \
-                self._fisher_eig(X_WC, grad, subset)
-            if self.coverage is not None:
+            e, var = self._fisher_eig(X_WC, batch)
+            if self.coverage is not None:  # exact: the cells are few
                 e = e + coverage_gain(self.coverage, self.camera, X_WC)
-        return e, (yaw_t, pitch_t)
+        return e, var, (yaw_t, pitch_t)
 
-    def _fisher_eig(self, X_WC: torch.Tensor, grad: bool, subset: np.ndarray | None) -> torch.Tensor:
-        """The Fisher EIG (eig.eig) of the view X_WC [4, 4] over the masked splats (or `subset`)."""
-        kwargs = {"param_set": self.param_set, "create_graph": grad, "depth_weight": self.depth_weight}
+    def _fisher_eig(self, X_WC: torch.Tensor, batch: Minibatch | None) -> tuple[torch.Tensor, float]:
+        """(the Fisher EIG (eig.eig) of the view X_WC [4, 4] over the masked splats, its variance
+        estimate): exact (variance 0) without a batch, else the Horvitz–Thompson estimate."""
+        keep = self._in_guard_band(X_WC.detach())
+        rows = self.mask if keep is None else self.mask & keep  # the masked splats in view
+        pi = None if batch is None else batch.inclusion(rows)
+        if pi is not None:
+            rows = rows & (batch.u < pi)
+        idx = np.flatnonzero(rows)
+        if idx.size == 0:  # no scored splat in view: the terms no view changes
+            return torch.tensor(self.constant, dtype=self.dtype), 0.0
+        T = self._terms(X_WC, keep, rows, idx)
+        if pi is None:
+            self.last_terms = (idx, T.detach().double().numpy())
+            return self.constant + T.sum(), 0.0
+        t = T.detach().double().numpy() / pi[idx]
+        var = float(np.sum((1.0 - pi[idx]) * t * t))  # unbiased for Poisson sampling
+        return self.constant + (T / torch.as_tensor(pi[idx], dtype=T.dtype)).sum(), var
+
+    def _terms(self, X_WC: torch.Tensor, keep: np.ndarray | None, rows: np.ndarray, idx: np.ndarray):
+        """[len(idx)] the view's EIG term T_i of the scored splats idx (rows [N] bool), with the
+        Fisher rendered over the guard band `keep` [N] bool (None: every splat)."""
+        kwargs = {"param_set": self.param_set, "create_graph": X_WC.requires_grad,
+                  "depth_weight": self.depth_weight}
         if self.render_cfg is not None:
             kwargs["cfg"] = self.render_cfg
-        keep = self._in_guard_band(X_WC.detach())
-        if keep is not None and not keep.any():  # nothing in view: keep one splat so the
-            # Fisher backend never sees an empty map (EIG is then ~ the λ_c terms alone)
-            keep[0] = True
         if keep is None:
-            H = self.fisher_fn(self.gmap, self.camera, X_WC, **kwargs)
+            H = self.fisher_fn(self.gmap, self.camera, X_WC, scored=rows, **kwargs)
+            H = {k: v[torch.as_tensor(idx)] for k, v in H.items()}
         else:
-            H_sub = self.fisher_fn(self.gmap.select(torch.as_tensor(keep)), self.camera, X_WC, **kwargs)
-            n = len(self.gmap)
-            H = {}
-            for k, v in H_sub.items():
-                full = v.new_zeros((n,) + tuple(v.shape[1:]))
-                H[k] = full.index_put((torch.as_tensor(np.flatnonzero(keep)),), v)
+            scored = rows[keep]
+            H = self.fisher_fn(self.gmap.select(torch.as_tensor(keep)), self.camera, X_WC,
+                               scored=scored, **kwargs)
+            H = {k: v[torch.as_tensor(scored)] for k, v in H.items()}  # rows in idx order
         H = {k: _finite(v) for k, v in H.items()}
-        if subset is None:
-            mask, scale = self.mask, 1.0
-        else:
-            mask = np.zeros_like(self.mask)
-            mask[subset] = True
-            scale = self.masked_index.size / max(1, subset.size)
-        return eig(H, self.prior, self.weights, self.lambda_c, self.lambda_p, mask, self.form) * scale
+        it = torch.as_tensor(idx)
+        prior = {k: v[it] for k, v in self.prior.items()}
+        return eig_terms(H, prior, self.weights[it], 0.0, self.lambda_p, self.form)
 
-    def _gradient(self, e, leaves, yaw: float, pitch: float, subset) -> np.ndarray:
-        """[∂EIG/∂yaw, ∂EIG/∂pitch] (pitch 0 unless used) by `self.yaw_gradient`."""
+    def _gradient(self, e, leaves, yaw: float, pitch: float, batch, pitch_only: bool) -> np.ndarray:
+        """[∂EIG/∂yaw, ∂EIG/∂pitch] (pitch 0 unless used; yaw 0 when pitch_only) by
+        `self.yaw_gradient`."""
         g = np.zeros(2)
         n = 2 if self.use_pitch else 1
         if self.yaw_gradient is YawGradient.AUTOGRAD:
             if e.requires_grad:
                 gs = torch.autograd.grad(e, list(leaves[:n]), allow_unused=True)
                 g[:n] = [0.0 if gi is None else float(gi) for gi in gs]
+            g[0] = 0.0 if pitch_only else g[0]
             return g
         h = self.gradient_step
-        for axis in range(n):
+        for axis in range(1 if pitch_only else 0, n):
             step = np.eye(2)[axis] * h
-            up = float(self._eig(yaw + step[0], pitch + step[1], False, subset)[0])
-            down = float(self._eig(yaw - step[0], pitch - step[1], False, subset)[0])
+            up = float(self._eig(yaw + step[0], pitch + step[1], False, batch)[0])
+            down = float(self._eig(yaw - step[0], pitch - step[1], False, batch)[0])
             g[axis] = (up - down) / (2.0 * h)
             self.evaluations += 2
         return g
 
-    def _score(self, yaw: float, pitch: float, grad: bool, subset: np.ndarray | None, kind: str):
+    def _score(self, yaw: float, pitch: float, grad: bool, batch: Minibatch | None, kind: str,
+               pitch_only: bool = False):
         autograd = grad and self.yaw_gradient is YawGradient.AUTOGRAD
-        e, leaves = self._eig(yaw, pitch, autograd, subset)
-        g = self._gradient(e, leaves, yaw, pitch, subset) if grad else np.zeros(2)
+        e, var, leaves = self._eig(yaw, pitch, autograd, batch)
+        g = self._gradient(e, leaves, yaw, pitch, batch, pitch_only) if grad else np.zeros(2)
         val = float(e.detach())
         if not math.isfinite(val):
             val = -math.inf
         g = np.where(np.isfinite(g), g, 0.0)
         self.evaluations += 1
-        self.history.append(
-            {"yaw": wrap_angle(yaw), "pitch": float(pitch), "eig": val, "kind": kind, "batch": subset is not None}
-        )
-        if subset is None and (self.best is None or val > self.best[0]):
+        self.history.append({"yaw": wrap_angle(yaw), "pitch": float(pitch), "eig": val, "kind": kind,
+                             "batch": 0.0 if batch is None else batch.size, "variance": var})
+        if batch is None and (self.best is None or val > self.best[0]):
             self.best = (val, wrap_angle(yaw), float(pitch))
+        return val, var, g
+
+    def value(self, yaw: float, pitch: float = 0.0, *, batch=None, kind: str = "seed") -> float:
+        """EIG (float) of the view (yaw, pitch) radians: exact, or estimated on `batch`."""
+        return self._score(yaw, pitch, False, batch, kind)[0]
+
+    def estimate(self, yaw: float, pitch: float = 0.0, *, batch=None, kind: str = "seed"):
+        """(EIG, the variance estimate of that value) of the view: (exact, 0) without `batch`,
+        else the Horvitz–Thompson estimate on the batch's sample and its unbiased variance
+        estimate Σ_sampled (1 − π_i) (T_i / π_i)²."""
+        val, var, _ = self._score(yaw, pitch, False, batch, kind)
+        return val, var
+
+    def value_and_grad(self, yaw: float, pitch: float = 0.0, *, batch=None, kind: str = "step",
+                       pitch_only: bool = False):
+        """(EIG, [∂EIG/∂yaw, ∂EIG/∂pitch]) at (yaw, pitch); the pitch entry is 0 unless used, the
+        yaw entry 0 (and not computed) with `pitch_only`."""
+        val, _, g = self._score(yaw, pitch, True, batch, kind, pitch_only)
         return val, g
 
-    def value(self, yaw: float, pitch: float = 0.0, *, subset=None, kind: str = "seed") -> float:
-        """EIG (float) of the view (yaw, pitch) radians."""
-        return self._score(yaw, pitch, False, subset, kind)[0]
 
-    def value_and_grad(self, yaw: float, pitch: float = 0.0, *, subset=None, kind: str = "step"):
-        """(EIG, [∂EIG/∂yaw, ∂EIG/∂pitch]) at (yaw, pitch); the pitch entry is 0 unless used."""
-        return self._score(yaw, pitch, True, subset, kind)
+def _prior_blocks(prior, n: int, dtype) -> dict[str, torch.Tensor]:
+    """The prior as {block: [n, d] tensor} (None: {}, every prior 0); InputError when a block
+    does not hold one row per splat."""
+    out = {}
+    for k, v in (prior or {}).items():
+        t = torch.as_tensor(v, dtype=dtype).detach()
+        if t.ndim == 0 or t.shape[0] != n:
+            raise InputError(f"prior[{k!r}] has shape {tuple(t.shape)}, expected [{n}, d] (one row per "
+                             "splat); keep map.fisher_prior aligned with the splats (select/remove/add)")
+        if n:
+            out[k] = t.reshape(n, -1)
+    return out
 
 
 def _finite(t: torch.Tensor) -> torch.Tensor:
@@ -287,6 +376,12 @@ def _check_cfg(cfg: NbvConfig) -> None:
         raise ConfigError("nbv.seeds must be >= 0, nbv.refine_top >= 1 and nbv.max_iterations >= 0")
     if not (cfg.step_size > 0 and cfg.min_step > 0 and cfg.min_gain >= 0):
         raise ConfigError("nbv.step_size and nbv.min_step must be positive radians, nbv.min_gain >= 0")
+    if cfg.solver == "bracket" and cfg.seeds < 1:
+        raise ConfigError("nbv.solver bracket needs nbv.seeds >= 1 (its ring of starts brackets the peaks); "
+                          "raise nbv.seeds or use nbv.solver gradient")
+    if cfg.minibatch < 0 or not cfg.minibatch_rse >= 0:
+        raise ConfigError(f"nbv.minibatch must be >= 0 splats (0 = all) and nbv.minibatch_rse >= 0, got "
+                          f"{cfg.minibatch} and {cfg.minibatch_rse}")
     if not 0 <= cfg.pitch_limit < math.pi / 2:
         raise ConfigError(f"nbv.pitch_limit must be in [0, pi/2) radians, got {cfg.pitch_limit}")
 
@@ -328,16 +423,16 @@ def _project_grad(x: np.ndarray, g: np.ndarray, cfg: NbvConfig, use_pitch: bool)
     return g
 
 
-def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, rng: np.random.Generator,
-            nominal_eig: float) -> np.ndarray:
+def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, batch: Minibatch | None,
+            nominal_eig: float, pitch_only: bool = False) -> np.ndarray:
     """Backtracking normalised-gradient ascent on S¹ (× pitch interval) from x0; returns the end point.
 
     Trial points are scored without gradients (cheaper); the gradient is computed only at
-    accepted points, where the next step starts.
+    accepted points, where the next step starts. Every view is scored on `batch` (exact: None).
+    `pitch_only`: the yaw stays (the bracket search's, at a kink where no gradient is defined).
     """
-    subset = _draw_subset(obj, cfg, rng)
     x = x0.copy()
-    f, g = obj.value_and_grad(x[0], x[1], subset=subset, kind="start")
+    f, g = obj.value_and_grad(x[0], x[1], batch=batch, kind="start", pitch_only=pitch_only)
     t = cfg.step_size
     prev = None  # (direction, slope along it, step) of the last accepted step
     for _ in range(cfg.max_iterations):
@@ -356,7 +451,7 @@ def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, rng: np.random.G
         accepted = False
         while t >= cfg.min_step:
             xt = _retract(x + t * d, cfg)
-            ft = obj.value(xt[0], xt[1], subset=subset, kind="trial")
+            ft = obj.value(xt[0], xt[1], batch=batch, kind="trial")
             if ft > f + cfg.armijo * t * gn:
                 accepted = True
                 break
@@ -372,17 +467,8 @@ def _ascend(obj: ViewObjective, x0: np.ndarray, cfg: NbvConfig, rng: np.random.G
         prev = (d, gn, t)
         if gain < cfg.min_gain:  # the last step gained too little
             break
-        if subset is not None:  # a fresh batch for the next iteration
-            subset = _draw_subset(obj, cfg, rng)
-        f, g = obj.value_and_grad(x[0], x[1], subset=subset, kind="grad")
+        f, g = obj.value_and_grad(x[0], x[1], batch=batch, kind="grad", pitch_only=pitch_only)
     return x
-
-
-def _draw_subset(obj: ViewObjective, cfg: NbvConfig, rng: np.random.Generator):
-    k = cfg.minibatch
-    if k <= 0 or k >= obj.masked_index.size:
-        return None
-    return rng.choice(obj.masked_index, size=k, replace=False)
 
 
 def _starts(nominal_yaw: float, cfg: NbvConfig) -> list[float]:
@@ -408,10 +494,10 @@ def select_view(
     depth_weight: float = 1.0,  # depth channel weight of the Fisher (the prior's: mapping.depth_weight)
     coverage: UnseenCells | None = None,  # the coverage term's cells (nbv.objective fisher_coverage)
 ) -> NbvResult:
-    """The next-best view at ``p_WB``: multi-start, then gradient ascent on S¹ (or a
-    MathematicalProgram solver), as configured by ``cfg`` (see the module docstring). The
-    result is the best view scored on all masked splats; the nominal view is the first one
-    scored, so the result is never worse than it and ties keep it.
+    """The next-best view at ``p_WB``: a ring of starts, then the bracketing search on S¹, the
+    gradient ascent or a MathematicalProgram solver, as configured by ``cfg`` (see the module
+    docstring). The result is the best view scored on all masked splats; the nominal view is
+    the first one scored, so the result is never worse than it and ties keep it.
 
     Degenerate inputs (empty map or mask, all weights 0 with λ_c = 0) return the nominal view
     with EIG 0 and no evaluations.
@@ -423,22 +509,290 @@ def select_view(
     nominal_yaw = wrap_angle(nominal_yaw)
     if obj.trivial:
         return NbvResult(nominal_yaw, 0.0, 0.0, 0.0, 0, [], cfg.solver)
-    rng = np.random.default_rng(cfg.seed)
+    nominal_eig = obj.value(nominal_yaw, 0.0, kind="seed")
+    batch = _make_batch(obj, cfg, np.random.default_rng(cfg.seed), nominal_eig)
+    if cfg.solver == "bracket":
+        ends = [_bracket_search(obj, nominal_yaw, nominal_eig, cfg, batch)]
+        if obj.use_pitch:  # pitch: the gradient ascent at the best yaw
+            ends = [_ascend(obj, ends[0], cfg, batch, nominal_eig, pitch_only=True)]
+    else:
+        ends = _multistart(obj, nominal_yaw, nominal_eig, cfg, batch)
+    if batch is not None:  # the views chosen on estimates, scored on all masked splats
+        for x in ends:
+            obj.value(x[0], x[1], kind="final")
+    e, yaw, pitch = obj.best
+    return NbvResult(yaw, pitch, e, nominal_eig, obj.evaluations, obj.history, cfg.solver)
+
+
+def _multistart(obj: ViewObjective, nominal_yaw: float, nominal_eig: float, cfg: NbvConfig,
+                batch: Minibatch | None) -> list[np.ndarray]:
+    """The ``cfg.refine_top`` best of the starts (`_starts`), each refined by `_ascend` or the
+    MathematicalProgram solver (which scores exactly); -> the ascents' end points [yaw, pitch]."""
     starts = _starts(nominal_yaw, cfg)
-    vals = [obj.value(y, 0.0, kind="seed") for y in starts]
-    nominal_eig = vals[0]
+    vals = [nominal_eig] + [_scored(obj, y, 0.0, batch, "seed") for y in starts[1:]]
     # Best starts first; ties keep the earlier (nominal first) start.
     order = sorted(range(len(starts)), key=lambda i: (-vals[i], i))[: cfg.refine_top]
+    ends = []
     for i in order:
         x0 = np.array([starts[i], 0.0])
         if cfg.solver == "gradient":
-            x = _ascend(obj, x0, cfg, rng, nominal_eig)
-            if cfg.minibatch > 0:
-                obj.value(x[0], x[1], kind="final")
+            ends.append(_ascend(obj, x0, cfg, batch, nominal_eig))
         else:
             _solve_mp(obj, x0, cfg)
-    e, yaw, pitch = obj.best
-    return NbvResult(yaw, pitch, e, nominal_eig, obj.evaluations, obj.history, cfg.solver)
+    return ends
+
+
+# ------------------------------------------------------------------------------------------------
+# The importance-sampled minibatch
+# ------------------------------------------------------------------------------------------------
+# The variance of an estimate falls about as 1 / batch size: a view that misses the target is
+# scored again on a batch this much larger than that rule asks, so that one regrowth suffices.
+GROWTH_MARGIN = 1.25
+
+
+@dataclass
+class Minibatch:
+    """The importance sample one search scores its views on (``NbvConfig.minibatch``): Poisson
+    sampling (sampling.py) of the masked splats in view, splat i with probability π_i =
+    min(1, c b_i), b_i = `ViewObjective.sampling_bound`, c such that a view scores `size` splats
+    in expectation. The uniforms u_i are drawn once per search, so nearby views share most of
+    their sample (common random numbers): their difference is estimated far better than either."""
+
+    bound: np.ndarray  # [N] b_i >= 0, 0 outside the mask
+    u: np.ndarray  # [N] uniform in [0, 1): splat i is scored when u_i < π_i
+    size: float  # expected number of splats one view scores
+    cap: int  # the most it may score (cfg.minibatch)
+    rse: float  # target relative standard error of a view's estimate; 0 = the size stays
+
+    def inclusion(self, rows: np.ndarray) -> np.ndarray:
+        """[N] π_i of the splats `rows` [N] bool (the masked ones in view), 0 elsewhere."""
+        pi = np.zeros(self.bound.shape[0])
+        idx = np.flatnonzero(rows)
+        pi[idx] = inclusion_probabilities(self.bound[idx], self.size)
+        return pi
+
+    def misses(self, value: float, variance: float) -> bool:
+        """True when an estimate's relative standard error exceeds the target and the batch may
+        still grow."""
+        return self.rse > 0 and self.size < self.cap and value > 0 and variance > (self.rse * value) ** 2
+
+
+def _make_batch(obj: ViewObjective, cfg: NbvConfig, rng: np.random.Generator,
+                nominal_eig: float) -> Minibatch | None:
+    """The minibatch of a search (None: ``cfg.minibatch`` 0, every view exact), sized by its
+    pilot: the terms of the last view scored exactly (the nominal one, `obj.last_terms`, of EIG
+    `nominal_eig`), the smallest batch whose design variance there meets ``cfg.minibatch_rse``
+    of that EIG (`size_for_rse`), at most ``cfg.minibatch`` splats."""
+    if cfg.minibatch <= 0:
+        return None
+    bound = obj.sampling_bound()
+    size = cfg.minibatch
+    if cfg.minibatch_rse > 0 and obj.last_terms is not None:
+        rows, T = obj.last_terms  # the rest of the EIG (λ terms, coverage) is not sampled
+        size = size_for_rse(T, bound[rows], cfg.minibatch_rse, cfg.minibatch, offset=nominal_eig - float(T.sum()))
+    return Minibatch(bound, rng.random(bound.shape[0]), float(size), cfg.minibatch, cfg.minibatch_rse)
+
+
+def _scored(obj: ViewObjective, yaw: float, pitch: float, batch: Minibatch | None, kind: str) -> float:
+    """EIG of the view on `batch` (exact without one). A view whose estimate misses the batch's
+    target relative standard error is scored again on a batch grown to what its own variance
+    estimate asks (× GROWTH_MARGIN, at most ``batch.cap``); later views keep the larger batch."""
+    val, var = obj.estimate(yaw, pitch, batch=batch, kind=kind)
+    while batch is not None and batch.misses(val, var):
+        batch.size = min(float(batch.cap), batch.size * GROWTH_MARGIN * var / (batch.rse * val) ** 2)
+        val, var = obj.estimate(yaw, pitch, batch=batch, kind=kind)
+    return val
+
+
+# ------------------------------------------------------------------------------------------------
+# The bracketing search on S¹
+# ------------------------------------------------------------------------------------------------
+GOLDEN = 0.381966  # (3 − √5) / 2: the golden-section point of an interval
+RING = -1  # the run label of the ring of starts
+
+
+class _Circle:
+    """The views a search has scored on S¹: yaws sorted within ±π of `centre`, their EIG and the
+    run that scored each (RING for the starts), with periodic neighbours."""
+
+    def __init__(self, centre: float):
+        self.centre = centre
+        self.x: list[float] = []
+        self.f: list[float] = []
+        self.run: list[int] = []
+        self.starts: list[float] = []  # the start yaw of each run
+
+    def unwrap(self, yaw: float) -> float:
+        return (yaw - self.centre + math.pi) % (2.0 * math.pi) - math.pi + self.centre
+
+    def add(self, yaw: float, f: float, run: int) -> None:
+        x = self.unwrap(yaw)
+        j = bisect.bisect_left(self.x, x)
+        if any(0 <= i < len(self.x) and abs(self.x[i] - x) < 1e-12 for i in (j - 1, j)):
+            return
+        self.x.insert(j, x)
+        self.f.insert(j, f)
+        self.run.insert(j, run)
+
+    def find(self, yaw: float) -> int:
+        """Index of the scored view at `yaw`."""
+        x = self.unwrap(yaw)
+        return min(range(len(self.x)), key=lambda i: abs(self.x[i] - x))
+
+    def near(self, i: int, off: int) -> tuple[float, float, int]:
+        """(yaw, EIG, run) of the view `off` places from view i, its yaw unwrapped next to x[i]."""
+        j = i + off
+        n = len(self.x)
+        return self.x[j % n] + 2.0 * math.pi * (j // n), self.f[j % n], self.run[j % n]
+
+    def best_of(self, run: int) -> int:
+        """Index of the best view of `run` or at its start yaw (`starts`)."""
+        x0 = self.unwrap(self.starts[run])
+        own = [i for i in range(len(self.x)) if self.run[i] == run or abs(self.x[i] - x0) < 1e-12]
+        return max(own, key=lambda i: self.f[i])
+
+    def earlier_bests(self, run: int) -> set[int]:
+        """Indices of the best views of the runs before `run`."""
+        return {self.best_of(r) for r in range(run)}
+
+
+def _bracket_search(obj: ViewObjective, nominal_yaw: float, nominal_eig: float, cfg: NbvConfig,
+                    batch: Minibatch | None) -> np.ndarray:
+    """The yaw search of the "bracket" solver; -> [yaw, 0] of the best view it scored.
+
+    The nominal yaw and ``cfg.seeds`` more, evenly spaced, are scored (the ring). Each of the
+    ``cfg.refine_top`` best starts then gets a run of at most ``cfg.max_iterations``
+    evaluations: a start higher than its ring neighbours brackets a maximum with them already;
+    another first climbs towards its higher neighbour (`_climb`). `_refine` then closes in on
+    the maximum. The runs share the views scored, and a run that reaches an earlier run's
+    views stops: that maximum is found.
+    """
+    circle = _Circle(nominal_yaw)
+    ring = _starts(nominal_yaw, cfg)
+    vals = [nominal_eig] + [_scored(obj, y, 0.0, batch, "seed") for y in ring[1:]]
+    for y, v in zip(ring, vals):
+        circle.add(y, v, RING)
+
+    def score(yaw: float, run: int) -> float:
+        f = _scored(obj, yaw, 0.0, batch, "bracket")
+        circle.add(yaw, f, run)
+        return f
+
+    n = len(ring)
+    order = sorted(range(n), key=lambda i: (-vals[i], i))[: cfg.refine_top]
+    for run, i in enumerate(order):
+        circle.starts.append(ring[i])
+        left, right = vals[i - 1], vals[(i + 1) % n]
+        d = 0.0 if max(left, right) <= vals[i] else (1.0 if right > left else -1.0)
+        used = _climb(circle, run, ring[i], vals[i], d, score, cfg)
+        if used < cfg.max_iterations:
+            _refine(circle, run, score, cfg, cfg.max_iterations - used, nominal_eig)
+    best = int(np.argmax(circle.f))
+    return np.array([wrap_angle(circle.x[best]), 0.0])
+
+
+def _climb(circle: _Circle, run: int, x0: float, f0: float, d: float, score, cfg: NbvConfig) -> int:
+    """From the start x0 (EIG f0) steps of ``cfg.step_size`` in the direction d (±1; 0: none)
+    while the EIG rises, within ``cfg.max_iterations`` evaluations and half a turn; stops early
+    where the next step would pass an earlier run's best view (that maximum is found).
+    -> evaluations spent."""
+    b, fb, used = x0, f0, 0
+    while d != 0.0 and used < cfg.max_iterations:
+        c = b + d * cfg.step_size
+        if abs(c - x0) > math.pi or _passes(circle, circle.earlier_bests(run), b, c, d):
+            break
+        fc = score(c, run)
+        used += 1
+        if fc < fb:
+            break
+        b, fb = c, fc
+    return used
+
+
+def _passes(circle: _Circle, views: set[int], b: float, c: float, d: float) -> bool:
+    """True when one of the scored `views` (indices) lies in (b, c] (b a scored view, d = ±1
+    the direction)."""
+    i = circle.find(b)
+    c = c - (b - circle.x[i])  # c in the frame of circle.x[i]
+    for k in range(1, len(circle.x)):
+        x = circle.near(i, k * int(d))[0]
+        if (x - c) * d > 1e-12:
+            return False
+        if (i + k * int(d)) % len(circle.x) in views:
+            return True
+    return False
+
+
+def _refine(circle: _Circle, run: int, score, cfg: NbvConfig, budget: int, nominal_eig: float) -> None:
+    """Refine the run's local maximum: each step scores the model point (`_refine_step`) of the
+    interval beside the run's best view that may hold the most, until that bound gains less
+    than ``cfg.min_gain`` over the best view of the search (per ``cfg.stop_rule``), intervals are
+    narrower than ``cfg.min_step``, the budget is spent, or the best view lies next to an
+    earlier run's best (its maximum is that run's)."""
+    rule = StopRule(cfg.stop_rule)
+    for _ in range(budget):
+        k = circle.best_of(run)
+        n_views = len(circle.x)
+        if {(k - 1) % n_views, (k + 1) % n_views} & circle.earlier_bests(run):
+            return
+        step = _refine_step(circle, k, cfg.min_step)
+        if step is None or step_gain(step[0], max(circle.f), nominal_eig, rule) < cfg.min_gain:
+            return
+        score(step[1], run)
+
+
+def _refine_step(circle: _Circle, k: int, min_step: float) -> tuple[float, float] | None:
+    """(bound, yaw) of the next view to score beside the best view k: for each interval next to
+    it at least min_step wide, the bound of `_v_bound` and its point (else the vertex of the
+    parabola through k and its neighbours, else the golden-section point); the interval with
+    the larger bound wins, its point kept a little inside it. None when no interval is left."""
+    pts = {o: circle.near(k, o)[:2] for o in (-2, -1, 0, 1, 2)}
+    sides = []
+    for side in (-1, 1):
+        a, b = (pts[-1][0], pts[0][0]) if side < 0 else (pts[0][0], pts[1][0])
+        if b - a < min_step:
+            continue
+        bound, z = _v_bound(pts, side)
+        if z is None or not a < z < b:
+            z = _parabola_vertex(pts)
+        if z is None or not a < z < b:
+            z = b - GOLDEN * (b - a) if side < 0 else a + GOLDEN * (b - a)
+        sides.append((bound, z, a, b))
+    if not sides:
+        return None
+    bound, z, a, b = max(sides)
+    margin = max(0.02 * (b - a), 0.25 * min_step)
+    return bound, min(max(z, a + margin), b - margin)
+
+
+def _v_bound(pts: dict[int, tuple[float, float]], side: int) -> tuple[float, float | None]:
+    """(bound, apex yaw) for the interval on `side` (±1) of the best view pts[0] ({offset: (yaw,
+    EIG)}, offsets −2..2). EIG peaks on S¹ are kinks (a surface entering or leaving the frustum),
+    so the model is a V: the chords of the two view pairs around the interval, the apex where
+    they meet (exact for straight sides). Where a chord does not fall away from the interval or
+    is longer than half of it (too coarse to stand for a side), the bound is the near chord
+    extended over the interval, and no apex."""
+    lo = 0 if side > 0 else -1
+    (xa0, fa0), (xa1, fa1), (xb0, fb0), (xb1, fb1) = pts[lo - 1], pts[lo], pts[lo + 1], pts[lo + 2]
+    sa, sb = (fa1 - fa0) / (xa1 - xa0), (fb1 - fb0) / (xb1 - xb0)
+    w = xb0 - xa1
+    if not (math.isfinite(sa) and math.isfinite(sb)):  # a view whose EIG was not finite
+        return math.inf, None
+    if sa > 0 > sb and 2.0 * (xa1 - xa0) <= w and 2.0 * (xb1 - xb0) <= w:
+        z = min(max((fb0 - fa1 + sa * xa1 - sb * xb0) / (sa - sb), xa1), xb0)
+        return min(fa1 + sa * (z - xa1), fb0 + sb * (z - xb0)), z
+    if side > 0:
+        return fa1 + max(sa, 0.0) * w, None
+    return fb0 - min(sb, 0.0) * w, None
+
+
+def _parabola_vertex(pts: dict[int, tuple[float, float]]) -> float | None:
+    """Yaw of the vertex of the parabola through pts[−1], pts[0], pts[1]; None if degenerate."""
+    (a, fa), (b, fb), (c, fc) = pts[-1], pts[0], pts[1]
+    den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+    if den == 0.0:
+        return None
+    return b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
 
 
 # ------------------------------------------------------------------------------------------------

@@ -154,6 +154,24 @@ def project_gaussians(
         z = (means.detach()[cand] - X_WC[:3, 3].detach()) @ R_CW[2].detach()  # [K] camera depth
         front = z > camera.near
         index = cand[front][depth_order(z[front])]
+    return project_index(means, scales, quats, camera, X_WC, eps2d, index, compiled=compiled)
+
+
+def project_index(
+    means: torch.Tensor,  # [N, 3] metres, world frame
+    scales: torch.Tensor,  # [N, 1] (isotropic) or [N, 3] metres
+    quats: torch.Tensor | None,  # [N, 4] (w, x, y, z) or None
+    camera: PinholeCamera,
+    X_WC: torch.Tensor,  # [4, 4] camera pose in world
+    eps2d: float,
+    index: torch.Tensor,  # [n] long, the rows to project, in the order wanted (in front)
+    *,
+    compiled: bool = True,
+) -> Projected:
+    """`project_gaussians` of the splats `index` in that order (no cull, no sort): each row's
+    values are those of the full projection (the ops act row by row), so a caller that needs
+    the graph of a few rows only (fisher.py's Jacobian of the scored splats) builds just that."""
+    R_CW = X_WC[:3, :3].T
     p_C = (means[index] - X_WC[:3, 3]) @ R_CW.T  # [n, 3]
     s = scales[index]
     if (compiled and quats is None and s.shape[1] == 1 and means.device.type == "cpu"

@@ -150,3 +150,27 @@ def test_float32_matches_float64():
     b = fisher_diagonal(gmap.to(dtype=torch.float32), CAM, X0.float(), param_set="full")
     for k in NAMES:
         assert ((a[k] - b[k].double()).abs().max() / a[k].abs().max()) < 1e-3, k
+
+
+@pytest.mark.parametrize("kind", ["iso", "axis", "rot"])
+@pytest.mark.parametrize("create_graph", [False, True])  # compiled chain rule / torch ops
+def test_scored_splats_get_the_full_values_the_others_zero(kind, create_graph):
+    """`scored`: the chain rule for some splats only. Every splat still renders (occludes), so
+    the scored rows equal the full call's bit for bit; leaving the others out of the map
+    instead changes them (they were occluded)."""
+    gmap = tiny_map(kind, n=60, seed=3)
+    gmap.opacity_logits.data += 2.0  # opaque enough that splats hide each other
+    scored = torch.zeros(len(gmap), dtype=torch.bool)
+    scored[::3] = True
+    full = fisher_diagonal(gmap, CAM, X0, param_set="full", create_graph=create_graph)
+    part = fisher_diagonal(gmap, CAM, X0, param_set="full", create_graph=create_graph, scored=scored)
+    alone = fisher_diagonal(gmap.select(scored), CAM, X0, param_set="full")
+    for k in NAMES:
+        assert torch.equal(part[k][scored], full[k][scored]), k
+        assert not part[k][~scored].any(), k
+        assert full[k][scored].abs().sum() > 0, k
+    assert not torch.allclose(alone["means"], full["means"][scored], rtol=1e-3)
+    none = fisher_diagonal(gmap, CAM, X0, scored=torch.zeros(len(gmap), dtype=torch.bool))
+    assert all(not v.any() for v in none.values())
+    with pytest.raises(InputError, match="scored must be a bool array"):
+        fisher_diagonal(gmap, CAM, X0, scored=torch.ones(3, dtype=torch.bool))

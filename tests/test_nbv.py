@@ -89,7 +89,7 @@ def test_optimiser_within_one_percent_of_dense_sweep(make, seed):
     add_views_to_prior(g, [0.3, 2.5])  # a non-uniform prior, as after a few keyframes
     n = len(g)
     mask, w = np.ones(n, bool), np.exp(-0.3 * np.linalg.norm(g.means[:, :2].numpy(), axis=1))
-    cfg = NbvConfig(render_scale=1.0)
+    cfg = NbvConfig(render_scale=1.0, solver="gradient")
     dense = sweep_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, n_bins=360, fisher_fn=fisher_diagonal, render_cfg=RC)
     res = select_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, fisher_fn=fisher_diagonal, render_cfg=RC)
     assert res.eig >= 0.99 * dense.eig, (res.yaw, dense.yaw)
@@ -104,6 +104,50 @@ def test_optimiser_within_one_percent_of_dense_sweep(make, seed):
         assert np.all(np.diff(r) > 0), r
 
 
+@pytest.mark.parametrize("make,seed", [(wall_map, 1), (blob_map, 5), (wall_map, 3), (blob_map, 2)])
+def test_bracket_search_reaches_the_dense_optimum_within_its_budget(make, seed):
+    """The default solver: within 0.5 % of a 360-bin sweep's optimum, in at most the ring plus
+    refine_top runs of max_iterations evaluations, and better than the ring's best start."""
+    g = make(600, seed)
+    add_views_to_prior(g, [0.3, 2.5])
+    n = len(g)
+    mask, w = np.ones(n, bool), np.exp(-0.3 * np.linalg.norm(g.means[:, :2].numpy(), axis=1))
+    cfg = NbvConfig(render_scale=1.0)
+    assert cfg.solver == "bracket"
+    kw = dict(fisher_fn=fisher_diagonal, render_cfg=RC)
+    dense = sweep_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, n_bins=360, **kw)
+    res = select_view(g, [0, 0], 0.3, CAM, X_BC, mask, w, cfg, **kw)
+    assert res.eig >= 0.995 * dense.eig, (res.yaw, dense.yaw)
+    assert res.evaluations <= cfg.seeds + 1 + cfg.refine_top * cfg.max_iterations
+    kinds = [h["kind"] for h in res.history]
+    assert kinds[: cfg.seeds + 1] == ["seed"] * (cfg.seeds + 1) and set(kinds[cfg.seeds + 1:]) == {"bracket"}
+    ring_best = max(h["eig"] for h in res.history[: cfg.seeds + 1])
+    assert res.eig > ring_best and res.eig == max(h["eig"] for h in res.history)
+    # The chosen view is one the search scored, at its yaw.
+    assert any(h["eig"] == res.eig and h["yaw"] == res.yaw for h in res.history)
+
+
+def test_v_model_finds_a_kink_exactly_and_the_search_climbs_to_it():
+    """On f(ψ) = 10 − 7|ψ − 1| (a kink, straight sides) the V of two chords meets at the
+    apex; the search reaches it to min_step from a ring that misses it."""
+    from drake_riskview.nbv import _bracket_search, _Circle, _v_bound
+
+    f = lambda y: 10.0 - 7.0 * abs(wrap_angle(y - 1.0))  # noqa: E731
+    pts = {o: (x, f(x)) for o, x in zip((-2, -1, 0, 1, 2), (0.8, 0.85, 0.9, 1.2, 1.25))}
+    bound, apex = _v_bound(pts, +1)  # the peak lies right of the best view (0.9)
+    assert apex == pytest.approx(1.0) and bound == pytest.approx(10.0)
+    # Left of it the far chord (0.9 to 1.2) is too coarse for the narrow interval: no apex, the
+    # near chord extended over the interval.
+    left, apex_left = _v_bound(pts, -1)
+    assert apex_left is None and left == pytest.approx(f(0.9) + 7.0 / 3.0 * 0.05)
+    obj = _CosineObjective(f)
+    cfg = NbvConfig(min_step=1e-4)
+    x = _bracket_search(obj, 0.0, obj.value(0.0), cfg, None)
+    assert x[0] == pytest.approx(1.0, abs=1e-3) and x[1] == 0.0
+    assert len(obj.history) <= cfg.seeds + 1 + cfg.refine_top * cfg.max_iterations
+    assert _Circle(0.0).unwrap(2 * math.pi + 0.5) == pytest.approx(0.5)
+
+
 @pytest.mark.parametrize("solver,form", [("snopt", "angle"), ("ipopt", "angle"), ("nlopt", "angle"),
                                          ("snopt", "circle")])
 def test_mathematical_program_path_agrees_with_gradient(solver, form):
@@ -111,9 +155,9 @@ def test_mathematical_program_path_agrees_with_gradient(solver, form):
     add_views_to_prior(g, [1.0])
     n = len(g)
     args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
-    base = dict(render_scale=0.75, seeds=3, refine_top=1, max_iterations=6)
+    base = dict(render_scale=0.75, seeds=3, refine_top=1, max_iterations=6, solver="gradient")
     ref = select_view(*args, NbvConfig(**base), fisher_fn=fisher_diagonal, render_cfg=RC)
-    mp = select_view(*args, NbvConfig(**base, solver=solver, mp_formulation=form),
+    mp = select_view(*args, NbvConfig(**{**base, "solver": solver}, mp_formulation=form),
                      fisher_fn=fisher_diagonal, render_cfg=RC)
     assert mp.method == solver
     assert mp.eig == pytest.approx(ref.eig, rel=0.01)
@@ -311,19 +355,24 @@ def test_paper_preset_values_reach_the_view_objective():
 
 
 class _CosineObjective:
-    """f(ψ) = 100 + 10 cos(ψ − 1) with its exact derivative, duck-typed as a ViewObjective."""
+    """f(ψ) = 100 + 10 cos(ψ − 1) (or `fn`) with its exact derivative, duck-typed as a
+    ViewObjective."""
 
     use_pitch = False
 
-    def __init__(self):
+    def __init__(self, fn=None):
         self.history = []
+        self.fn = fn or (lambda y: 100.0 + 10.0 * math.cos(y - 1.0))
 
-    def value(self, yaw, pitch=0.0, *, subset=None, kind="trial"):
-        f = 100.0 + 10.0 * math.cos(yaw - 1.0)
-        self.history.append({"eig": f, "kind": kind})
+    def value(self, yaw, pitch=0.0, *, batch=None, kind="trial"):
+        f = self.fn(yaw)
+        self.history.append({"eig": f, "kind": kind, "yaw": yaw})
         return f
 
-    def value_and_grad(self, yaw, pitch=0.0, *, subset=None, kind="step"):
+    def estimate(self, yaw, pitch=0.0, *, batch=None, kind="trial"):
+        return self.value(yaw, kind=kind), 0.0
+
+    def value_and_grad(self, yaw, pitch=0.0, *, batch=None, kind="step"):
         return self.value(yaw, kind=kind), np.array([-10.0 * math.sin(yaw - 1.0), 0.0])
 
 
@@ -341,8 +390,7 @@ def test_paper_stop_rule_gain_in_units_of_the_nominal_eig():
     runs = {}
     for rule in ("nominal_gain", "relative_step"):
         obj = _CosineObjective()
-        _ascend(obj, np.array([-1.0, 0.0]), dataclasses.replace(paper, stop_rule=rule),
-                np.random.default_rng(0), nominal)
+        _ascend(obj, np.array([-1.0, 0.0]), dataclasses.replace(paper, stop_rule=rule), None, nominal)
         (runs[rule],) = _ascent_runs(obj.history)
     r = np.asarray(runs["nominal_gain"])
     gains = np.diff(r) / nominal
@@ -404,3 +452,118 @@ def test_a_prior_computed_when_read_is_asked_for_the_splats_the_objective_scores
     given = select_view(*args, render_cfg=RC, prior=g.fisher_prior)
     assert asked and all(np.array_equal(r, mask) for r in asked)
     assert (lazy.yaw, lazy.eig, lazy.nominal_eig) == (given.yaw, given.eig, given.nominal_eig)
+
+
+# ------------------------------------------------------------------------------------------------
+# The splat budget: an importance-sampled minibatch on a real map
+# ------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_room():
+    """The shipped tiny_room map (4758 mapped splats) with its Fisher prior over six of its
+    keyframes at the NBV resolution; -> (map, p_WB [2], camera, mask [N], weights [N], yaw)."""
+    import json
+
+    from drake_riskview.config import MODELS_DIR, CameraConfig
+    from drake_riskview.mapping import prior_over_views
+    from drake_riskview.nbv import candidate_camera
+    from drake_riskview.splats import load_ply
+
+    g = load_ply(MODELS_DIR / "maps" / "tiny_room.ply")
+    kf = json.loads((MODELS_DIR / "maps" / "tiny_room_keyframes.json").read_text())
+    c = kf["camera"]
+    cam = PinholeCamera.from_fov(c["width"], c["height"], c["fov_y"], c["near"], c["far"])
+    poses = [torch.as_tensor(k["X_WC"], dtype=g.dtype) for k in kf["keyframes"][::3]]
+    g.fisher_prior = prior_over_views(g, poses, candidate_camera(cam, NbvConfig()), RC, 1.0, None)
+    p = np.array([2.0, 1.25])
+    d = np.linalg.norm(g.means[:, :2].double().numpy() - p, axis=1)
+    assert CameraConfig().mount_xyz is not None
+    return g, p, cam, d < 2.5, np.exp(-0.5 * d), 2.6  # the yaw looks at the crate and the drum
+
+
+def _room_objective(room, fisher_fn=fisher_diagonal):
+    from drake_riskview.nbv import _make_objective
+
+    g, p, cam, mask, w, _ = room
+    return _make_objective(g, p, cam, X_BC, mask, w, NbvConfig(), fisher_fn, RC, None, 1.0)
+
+
+def test_exact_objective_is_the_eig_of_the_full_fisher(tiny_room):
+    """Without a budget the objective is eig() of the full Fisher diagonal (guard band
+    rendered, every masked splat in it scored), and scores exactly those splats."""
+    from drake_riskview.eig import eig
+    from drake_riskview.nbv import candidate_camera
+
+    g, p, cam, mask, w, yaw = tiny_room
+    asked = []
+
+    def spy(*a, scored=None, **kw):
+        asked.append(np.asarray(scored))
+        return fisher_diagonal(*a, scored=scored, **kw)
+
+    obj = _room_objective(tiny_room, spy)
+    val, var = obj.estimate(yaw)
+    X = X_WC_torch(torch.as_tensor(p, dtype=g.dtype), torch.tensor(yaw, dtype=g.dtype), X_BC)
+    keep = obj._in_guard_band(X)
+    H = fisher_diagonal(g.select(torch.as_tensor(keep)), candidate_camera(cam, NbvConfig()), X, cfg=RC)
+    full = {k: torch.zeros_like(g.fisher_prior[k][:, :v.shape[1]]).index_put(
+        (torch.as_tensor(np.flatnonzero(keep)),), v) for k, v in H.items()}
+    ref = float(eig(full, g.fisher_prior, w, 0.0, 0.1, mask))
+    assert var == 0.0 and val == pytest.approx(ref, rel=1e-5)
+    assert np.array_equal(asked[0], (mask & keep)[keep])  # the masked splats in view, no others
+
+
+def test_minibatch_estimate_is_unbiased_and_its_variance_estimate_matches(tiny_room):
+    """Importance-sampled minibatches of one view: the Horvitz–Thompson estimates average to
+    the exact EIG (within 3 standard errors), their spread is the design variance and the
+    variance estimate averages to it; each draw renders the Fisher chain rule for its sample
+    alone (about `size` splats of the several hundred in view)."""
+    from drake_riskview.nbv import Minibatch
+    from drake_riskview.sampling import ht_variance
+
+    g, p, cam, mask, w, yaw = tiny_room
+    counts = []
+
+    def spy(*a, scored=None, **kw):
+        counts.append(int(np.sum(scored)))
+        return fisher_diagonal(*a, scored=scored, **kw)
+
+    obj = _room_objective(tiny_room, spy)
+    exact = obj.value(yaw)
+    rows, T = obj.last_terms
+    assert rows.size > 300
+    bound, size, draws = obj.sampling_bound(), 60.0, 300
+    rng = np.random.default_rng(0)
+    est, var = np.empty(draws), np.empty(draws)
+    for k in range(draws):
+        batch = Minibatch(bound, rng.random(len(g)), size, cap=60, rse=0.0)
+        est[k], var[k] = obj.estimate(yaw, batch=batch)
+    design = ht_variance(T, Minibatch(bound, np.zeros(len(g)), size, 60, 0.0).inclusion(np.isin(
+        np.arange(len(g)), rows))[rows])
+    se = est.std(ddof=1) / np.sqrt(draws)
+    assert abs(est.mean() - exact) < 3.0 * se and se > 0
+    assert est.var(ddof=1) == pytest.approx(design, rel=0.25)  # ~ 8 % sampling error at 300 draws
+    assert abs(var.mean() - design) < 3.0 * var.std(ddof=1) / np.sqrt(draws)
+    assert abs(np.mean(counts[1:]) - size) < 3.0 * np.sqrt(size / draws) + 1.0
+    assert counts[0] == rows.size
+
+
+def test_a_budget_holding_every_splat_is_the_exact_search_and_a_small_one_stays_safe(tiny_room):
+    """Budget off, or one no smaller than the masked splats (every π = 1): the same views and
+    EIG. A small budget (a third of the masked splats in view): views are scored on samples,
+    the chosen one exactly, never worse than the nominal view."""
+    g, p, cam, mask, w, yaw = tiny_room
+    args = (g, p, yaw - 1.0, cam, X_BC, mask, w)
+    kw = dict(fisher_fn=fisher_diagonal, render_cfg=RC)
+    off = select_view(*args, NbvConfig(), **kw)
+    assert all(h["batch"] == 0.0 and h["variance"] == 0.0 for h in off.history)
+    whole = select_view(*args, NbvConfig(minibatch=len(g), minibatch_rse=0.0), **kw)
+    assert (whole.eig, whole.nominal_eig) == (off.eig, off.nominal_eig)
+    assert whole.yaw == pytest.approx(off.yaw, abs=1e-12)
+    assert [h["eig"] for h in whole.history[:-1]] == [h["eig"] for h in off.history]
+    small = select_view(*args, NbvConfig(minibatch=400, minibatch_rse=0.05), **kw)
+    batched = [h for h in small.history if h["batch"] > 0]
+    assert batched and small.history[-1]["kind"] == "final" and small.history[-1]["batch"] == 0.0
+    assert small.eig >= small.nominal_eig == off.nominal_eig
+    assert small.eig == max(h["eig"] for h in small.history if h["batch"] == 0.0)
+    assert small.eig >= 0.95 * off.eig  # the samples are common to all views: their ranking holds
+    assert all(h["batch"] <= 400 for h in batched)

@@ -16,3 +16,7 @@ nbv:
   fisher_lambda: 0.01  # λ of H = diag(JᵀJ) + λI, the same in candidate and prior
   stop_rule: nominal_gain  # stop once a step's EIG gain, in units of the nominal EIG ...
   min_gain: 0.01  # ... falls below 1 %
+  solver: gradient  # Riemannian gradient ascent on S¹ from the best of 3 starts, 3 steps: the
+  seeds: 2  # paper gives no counts; these are the ones the shipped scenarios set before the
+  refine_top: 1  # bracket search became the default (docs/paper_vs_defaults.md)
+  max_iterations: 3

@@ -38,10 +38,7 @@ mapping:
   iterations_per_keyframe: 20
   window: 3
 nbv:
-  seeds: 2
-  refine_top: 1
-  max_iterations: 3
-  min_step: 0.02
+  min_step: 0.02  # radians: no coarser yaw is refined (the default ring, runs and budget)
 loop:
   seed_views: 4
   explore_views: 4
