@@ -412,7 +412,8 @@ def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, want, pixels
     [pixels[0], pixels[1]), θ = the columns of jac [n, 6, nθ] (∂(u, v, A, B, C, z)/∂θ), then
     opacity and the 3 colours. A pair's gradient in channel c is ∂α-term g_maha_c · E + (depth
     channel) w · ∂z/∂θ, where E = Σ_a ∂maha/∂q_a · ∂q_a/∂θ is the same for every channel.
-    Rows s with want[s] false composite (they occlude) but get no Fisher (their jac is unread)."""
+    Rows s with want[s] false composite (they occlude) but get no Fisher (their jac is unread);
+    a pixel without a wanted pair is skipped."""
     n_theta = jac.shape[2]
     p0, p1 = pixels[0], pixels[1]
     most = int(np.max(offsets[p0 + 1 : p1 + 1] - offsets[p0:p1])) if p1 > p0 else 0
@@ -421,6 +422,13 @@ def _fisher_kernel(fs, sid, offsets, W, rc, xy, min_t, bg, cw, jac, want, pixels
     for p in range(p0, p1):
         u, v = xy[p % W], xy[p // W]
         T, first, last = 1.0, offsets[p], offsets[p + 1]
+        wanted = False
+        for i in range(first, last):
+            if want[sid[i]]:
+                wanted = True
+                break
+        if not wanted:  # no wanted splat here: nothing to add (its pairs are skipped unread)
+            continue
         total[:] = 0.0
         for i in range(first, last):
             alpha, gauss, dx, dy, live = _pair(fs, sid[i], u, v, rc)

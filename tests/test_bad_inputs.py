@@ -194,6 +194,19 @@ def _empty_map_plan(tmp: Path):
 _COPY_NAMES = {"z": "z_up", "y": "y_up", "-y": "y_down"}
 
 
+def _nbv(**cfg) -> Callable[[Path], object]:
+    """`nbv.select_view` on a small synthetic room with NbvConfig(**cfg)."""
+    def call(tmp: Path):
+        from drake_riskview.camera import PinholeCamera
+        from drake_riskview.config import NbvConfig
+        from drake_riskview.nbv import select_view
+
+        g = splats.random_room_map(50, seed=0)
+        camera = PinholeCamera.from_fov(16, 12, math.radians(60.0))
+        return select_view(g, [3.0, 2.5], 0.0, camera, np.eye(4), np.ones(50, bool), np.ones(50), NbvConfig(**cfg))
+    return call
+
+
 def _tiny_copy(tmp: Path, up: str) -> Path:
     """The tiny room's map written with up axis `up` (p_M = Rᵀ p_W, R = R_ZUP_FROM[up])."""
     R = torch.as_tensor(plan_map.R_ZUP_FROM[plan_map.UpAxis(up)], dtype=torch.float32)
@@ -313,6 +326,14 @@ CASES = [
     scenario_case("`sensing: {profile: rgbd_realistic, depth_max_range: 0.3}`",
                   "sensing: {profile: rgbd_realistic, depth_max_range: 0.3}\n",
                   "sensing.depth_max_range (0.3 m) must exceed sensing.depth_min_range (0.4 m)"),
+    scenario_case("`nbv: {minibatch_rse: -0.1}`", "nbv: {minibatch_rse: -0.1}\n",
+                  "nbv.minibatch_rse must be >= 0, got -0.1"),
+    scenario_case("`nbv: {solver: brent}`", "nbv: {solver: brent}\n",
+                  "nbv.solver is 'brent'; use bracket, gradient, snopt, ipopt or nlopt"),
+    Case("`nbv.select_view` with `NbvConfig(seeds=0)` (the bracket solver)", _nbv(seeds=0), ConfigError,
+         "nbv.solver bracket needs nbv.seeds >= 1"),
+    Case("`nbv.select_view` with `NbvConfig(minibatch=-5)`", _nbv(minibatch=-5), ConfigError,
+         "nbv.minibatch must be >= 0 splats (0 = all)"),
     # -- benchmark specs ---------------------------------------------------------------------
     spec_case("a benchmark spec scene named `../../../x`", f"scenes: [{TINY_SPEC_SCENE % '../../../x'}]\n",
               "scenes[0].name is '../../../x'; use a plain name"),

@@ -9,3 +9,6 @@ scene:
 reference_waypoints: [[0.8, 0.8], [2.6, 2.0], [5.2, 4.2]]
 start_yaw: 0.0
 camera: {width: 160, height: 120}
+nbv:
+  min_step: 0.02  # radians: the NBV yaw is refined no finer (as in the other shipped scenes:
+  # one view then costs <= 0.25 s at 160x120, scripts/bench.sh nbv)

@@ -23,7 +23,7 @@ mapping:
 risk:
   alpha_cap: 3.0
 nbv:
-  min_step: 0.02  # radians: no coarser yaw is refined (the default ring, runs and budget)
+  min_step: 0.02  # radians: the NBV yaw is refined no finer (one view <= 0.25 s at 160x120)
 loop:
   seed_views: 4
   explore_views: 4

@@ -9,3 +9,6 @@ start_yaw: 0.0
 camera: {width: 160, height: 120}
 planning:
   gamma: 0.35  # metres; at the default 0.45 the 1.2 m gap beside the crate is not safe
+nbv:
+  min_step: 0.02  # radians: the NBV yaw is refined no finer (as in the other shipped scenes:
+  # one view then costs <= 0.25 s at 160x120, scripts/bench.sh nbv)
