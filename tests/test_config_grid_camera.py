@@ -194,7 +194,7 @@ def test_paper_preset_layers_over_the_scenario_and_default_keeps_it():
     assert (p.nbv.stop_rule, p.mapping.prior_views) == ("nominal_gain", "current")
     assert 0.0 <= p.mapping.depth_weight < 1.0
     # Fields the preset does not name keep the scenario's values.
-    assert p.reference_waypoints == base.reference_waypoints and p.nbv.seeds == base.nbv.seeds
+    assert p.reference_waypoints == base.reference_waypoints and p.nbv.min_step == base.nbv.min_step
     assert p.planning.waypoint_spacing == base.planning.waypoint_spacing
     assert p.source_dir == base.source_dir
     # Each field the preset names differs from the tuned default (else it says nothing), but

@@ -372,7 +372,7 @@ class _CosineObjective:
     def estimate(self, yaw, pitch=0.0, *, batch=None, kind="trial"):
         return self.value(yaw, kind=kind), 0.0
 
-    def value_and_grad(self, yaw, pitch=0.0, *, batch=None, kind="step"):
+    def value_and_grad(self, yaw, pitch=0.0, *, batch=None, kind="step", pitch_only=False):
         return self.value(yaw, kind=kind), np.array([-10.0 * math.sin(yaw - 1.0), 0.0])
 
 
