@@ -11,8 +11,8 @@ solver and the gradient ascent at RANDOM_POSES more poses (rooms of seeds 0-2), 
 solver's defaults were not tuned to the three poses alone.
 
 Scenes (``nbv_view_s_<scene>``): the cost of one view of the shipped NBV (`cores.choose_view`
-with the scene's settings) in every shipped scene (the ablation spec's list) with a 160x120
-camera, on the maps, masks and priors of the first SCENE_VIEWS NBV calls of a short closed-loop
+with the scene's settings) in every shipped scene (the result sweep's list and sensing,
+SCENE_SPEC) with a 160x120 camera, on the maps, masks and priors of the first SCENE_VIEWS NBV calls of a short closed-loop
 run (SCENE_SIM_TIME of simulated time), each call timed again (best of 2) where the loop made it;
 ``nbv_view_s_max`` is the largest scene mean, ``nbv_view_s_worst`` the slowest view seen.
 ``--quick``: 3k splats, 1 pose, 3 random poses, the tiny room only.
@@ -53,7 +53,9 @@ TRAIN_VIEWS = [((1.0, 1.0), 0.6), ((1.2, 3.8), -0.5), ((3.0, 2.5), math.pi)]  # 
 # NBV positions and nominal yaws (each nominal view looks into the forward mask).
 POSES = [((2.5, 2.0), math.pi), ((4.0, 3.0), 0.3), ((1.5, 2.5), -1.6)]
 RANDOM_POSES = 9  # 3 per room seed 0, 1, 2: positions 0.8 m or more from the walls, any yaw
-SCENE_SPEC = "ablation"  # the shipped scenes: this spec's list of scene files and overrides
+# The shipped scenes: the result sweep's (7 scenes and open_yard), run as it runs them (its
+# overrides: realistic sensing; the default preset, the shipped NBV).
+SCENE_SPEC = "ablation_nbv"
 SCENE_CAMERA = (160, 120)
 SCENE_SIM_TIME = 40.0  # seconds of simulated time: the look-around and the first NBV views
 SCENE_VIEWS = 6  # NBV calls timed per scene

@@ -36,10 +36,7 @@ mapping:
   iterations_per_keyframe: 20
   window: 3
 nbv:
-  seeds: 2
-  refine_top: 1
-  max_iterations: 3
-  min_step: 0.02
+  min_step: 0.02  # radians: the NBV yaw is refined no finer (one view <= 0.25 s at 160x120)
 loop:
   seed_views: 4
   explore_views: 4
