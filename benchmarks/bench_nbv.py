@@ -12,9 +12,10 @@ solver's defaults were not tuned to the three poses alone.
 
 Scenes (``nbv_view_s_<scene>``): the cost of one view of the shipped NBV (`cores.choose_view`
 with the scene's settings) in every shipped scene (the result sweep's list and sensing,
-SCENE_SPEC) with a 160x120 camera, on the maps, masks and priors of the first SCENE_VIEWS NBV calls of a short closed-loop
-run (SCENE_SIM_TIME of simulated time), each call timed again (best of 2) where the loop made it;
-``nbv_view_s_max`` is the largest scene mean, ``nbv_view_s_worst`` the slowest view seen.
+SCENE_SPEC) with a 160x120 camera, on the maps, masks and priors of the first SCENE_VIEWS NBV
+calls of a short closed-loop run (SCENE_SIM_TIME of simulated time), each call timed again (best
+of 2) where the loop made it; ``nbv_view_s_max`` is the largest scene mean,
+``nbv_view_s_worst`` the slowest view seen.
 ``--quick``: 3k splats, 1 pose, 3 random poses, the tiny room only.
 """
 
