@@ -8,7 +8,8 @@ Map: a synthetic box room (``splats.random_room_map``) with a Fisher prior from 
 views, not a mapped scene (``map_source`` says so); weights by graph distance on the room's free
 grid; forward mask = splats within ``MASK_RADIUS`` of the camera. ``random_poses_*``: the shipped
 solver and the gradient ascent at RANDOM_POSES more poses (rooms of seeds 0-2), a check that the
-solver's defaults were not tuned to the three poses alone.
+solver's defaults were not tuned to the three poses alone. ``budget_*``: the shipped NBV with and
+without the splat budget (``NbvConfig.minibatch``) in a room of BUDGET_SPLATS splats.
 
 Scenes (``nbv_view_s_<scene>``): the cost of one view of the shipped NBV (`cores.choose_view`
 with the scene's settings) in every shipped scene (the result sweep's list and sensing,
@@ -57,6 +58,8 @@ RANDOM_POSES = 9  # 3 per room seed 0, 1, 2: positions 0.8 m or more from the wa
 # The shipped scenes: the result sweep's (7 scenes and open_yard), run as it runs them (its
 # overrides: realistic sensing; the default preset, the shipped NBV).
 SCENE_SPEC = "ablation_nbv"
+BUDGET_SPLATS = 40_000  # the denser room of the budget's check
+BUDGET = 1000  # its minibatch (splats one view scores at most)
 SCENE_CAMERA = (160, 120)
 SCENE_SIM_TIME = 40.0  # seconds of simulated time: the look-around and the first NBV views
 SCENE_VIEWS = 6  # NBV calls timed per scene
@@ -115,6 +118,7 @@ def main():
         "quick": bool(args.quick),
     }
     out.update(random_poses(n, 3 if args.quick else RANDOM_POSES, camera, X_BC, cfg, rcfg))
+    out.update(budget(n if args.quick else BUDGET_SPLATS, camera, X_BC, cfg, rcfg))
     out.update(scene_view_times(["tiny_room"] if args.quick else None, 2 if args.quick else SCENE_VIEWS))
     write_results(args.out, out)
 
@@ -210,6 +214,22 @@ def random_poses(n: int, count: int, camera, X_BC, cfg: NbvConfig, rcfg: RenderC
         "random_poses_gradient_eig_fraction_of_dense_optimum_min": float(np.min(fr_grad)),
         "random_poses_gradient_evals_per_nbv": float(np.mean(ev_grad)),
     }
+
+
+def budget(n: int, camera, X_BC, cfg: NbvConfig, rcfg: RenderConfig) -> dict:
+    """The shipped NBV with and without the splat budget (``minibatch`` = BUDGET) at the first
+    pose of a denser room (`n` splats): seconds, evaluations, EIG as a fraction of the better."""
+    gmap = room_map(n, 0, camera, X_BC, cfg, rcfg)
+    xy, yaw = POSES[0]
+    a = (gmap, xy, yaw, camera, X_BC, *room_inputs(gmap, xy, cfg))
+    kw = dict(fisher_fn=fisher_diagonal, render_cfg=rcfg)
+    exact, exact_s = timed(lambda: select_view(*a, cfg, **kw))
+    mb, mb_s = timed(lambda: select_view(*a, replace(cfg, minibatch=BUDGET), **kw))
+    best = max(exact.eig, mb.eig)
+    return {"budget_splats": n, "budget_minibatch": BUDGET, "budget_masked_splats": int(a[5].sum()),
+            "budget_exact_nbv_s": exact_s, "budget_exact_evals": exact.evaluations,
+            "budget_exact_eig_fraction": exact.eig / best, "budget_nbv_s": mb_s,
+            "budget_evals": mb.evaluations, "budget_eig_fraction": mb.eig / best}
 
 
 def scene_view_times(only: list[str] | None, views: int) -> dict:

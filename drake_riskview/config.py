@@ -401,9 +401,13 @@ class NbvConfig:
     guard_band: float = 1.3
     # The splat budget of one view (nbv.Minibatch): 0 = every masked splat in view (the exact
     # sum); else the search scores its views on an importance sample of them (Poisson sampling,
-    # probability ∝ proximity weight / prior, Horvitz–Thompson estimate) of at most this many,
-    # the smallest whose relative standard error at the nominal view is minibatch_rse (0: always
-    # minibatch). The nominal and the chosen view are scored exactly.
+    # probability ∝ nbv.ViewObjective.sampling_bound, Horvitz–Thompson estimate) of at most this
+    # many, the smallest whose relative standard error meets minibatch_rse at every start of the
+    # ring (scored exactly, as is the chosen view; 0: always minibatch). Off by default: the
+    # Fisher's chain rule already runs for the masked splats in view alone, and rendering the
+    # splats in view (which the sample cannot skip: they occlude) is where a view's time goes, so
+    # a sample saves little and its noise costs search steps (scripts/bench.sh nbv: budget_*,
+    # per-scene times without it within 0.25 s a view).
     minibatch: int = 0
     minibatch_rse: float = 0.02
     optimize_pitch: bool = False

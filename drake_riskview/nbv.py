@@ -17,7 +17,7 @@ peaks are kinks (a surface entering or leaving the frustum), so `select_view`
      the most, until that bound gains less than ``cfg.min_gain`` (`step_gain`, per
      ``cfg.stop_rule``), intervals are narrower than ``cfg.min_step`` or the run has spent
      ``cfg.max_iterations`` evaluations. No gradient. With ``cfg.optimize_pitch`` the gradient
-     ascent below then refines (yaw, pitch) from the best yaw;
+     ascent below then refines the pitch at the best yaw;
    - "gradient": Riemannian gradient ascent on S¹ (× [−θ_max, θ_max] for pitch):
      ψ ← wrap(ψ + t · g/|g|), g = ∂EIG/∂ψ per ``cfg.yaw_gradient`` (a central difference of two
      compiled evaluations, or autodiff through the renderer), t from backtracking (shrink by
@@ -202,17 +202,27 @@ class ViewObjective:
         return float(eig(zeros, prior, self.weights[idx], self.lambda_c, self.lambda_p, None, self.form))
 
     def sampling_bound(self) -> np.ndarray:
-        """[N] b_i = v_i Σ_k 1 / (H_prior[i,k] + λ_p) over the parameters scored, 0 outside the
-        mask: splat i's view term is v_i Σ_k H_new[i,k] / (H_prior[i,k] + λ_p), so b_i is that
-        term per unit of the candidate's Fisher, large for near and little-observed splats (the
-        `Minibatch` samples ∝ b_i)."""
-        b = np.zeros(self.mask.shape[0])
+        """[N] b_i ≥ 0, about proportional to splat i's view term v_i Σ_k H_new[i,k] / (H_prior[i,k]
+        + λ_p) in a view that sees it, 0 outside the mask (the `Minibatch` samples ∝ b_i):
+        b_i = v_i Σ_blocks g_i Σ_k 1 / (H_prior[i,k] + λ_p), g_i the candidate Fisher's scale for
+        the block: (o_i f / d_i)² for means and log-scales (a pixel's gradient ∝ o f / (d σ_px),
+        over ∝ σ_px² pixels), (f s_i / d_i)² for opacity and colour (∝ the footprint's pixel
+        area); o opacity, s scale, d the distance from the camera's position, f its focal length
+        in pixels."""
         idx = torch.as_tensor(self.masked_index)
+        g = self.gmap
+        c = torch.tensor([float(self.p_WB[0]), float(self.p_WB[1]), float(self.X_BC[2, 3])], dtype=torch.float64)
+        d2 = ((g.means.detach().double()[idx] - c) ** 2).sum(1).clamp_min(self.camera.near ** 2)
+        f2 = float(self.camera.fx) ** 2
+        geometric = g.opacities().detach().double()[idx] ** 2 * f2 / d2
+        area = g.scales().detach().double()[idx].mean(1) ** 2 * f2 / d2
         total = torch.zeros(idx.shape[0], dtype=torch.float64)
         for k in fisher.PARAM_SETS[self.param_set]:
-            d = self.gmap.fisher_prior[k].shape[1]
-            p = self.prior[k][idx].double() if k in self.prior else torch.zeros(idx.shape[0], d, dtype=torch.float64)
-            total += (1.0 / (p + self.lambda_p)).sum(1)
+            p = self.prior[k][idx].double() if k in self.prior else \
+                torch.zeros(idx.shape[0], g.fisher_prior[k].shape[1], dtype=torch.float64)
+            scale = geometric if k in ("means", "log_scales") else area
+            total += scale * (1.0 / (p + self.lambda_p)).sum(1)
+        b = np.zeros(self.mask.shape[0])
         b[self.masked_index] = (self.weights[idx].double() * total).numpy()
         return b
 
@@ -239,35 +249,41 @@ class ViewObjective:
         return (self.lambda_c == 0.0 or self.form is EigForm.PAPER) and not bool(torch.any(self.weights[torch.as_tensor(self.masked_index)] > 0))
 
     def _eig(self, yaw: float, pitch: float, grad: bool, batch: Minibatch | None):
-        """(EIG tensor, its variance estimate, [yaw, pitch] leaf tensors) of the view: exact
-        (variance 0) without a batch, else the Horvitz–Thompson estimate; differentiable when grad."""
+        """(EIG tensor, its variance estimate, exact?, [yaw, pitch] leaf tensors) of the view:
+        exact (variance 0; `last_terms` then holds its terms) without a batch or with one that
+        holds every masked splat in view, else the Horvitz–Thompson estimate; differentiable
+        when grad."""
         yaw_t = torch.tensor(float(yaw), dtype=self.dtype, requires_grad=grad)
         pitch_t = torch.tensor(float(pitch), dtype=self.dtype, requires_grad=grad and self.use_pitch)
         with torch.enable_grad():
             X_WC = X_WC_torch(self.p_WB, yaw_t, self.X_BC, pitch_t if (self.use_pitch or pitch != 0.0) else None)
-            e, var = self._fisher_eig(X_WC, batch)
+            e, var, exact = self._fisher_eig(X_WC, batch)
             if self.coverage is not None:  # exact: the cells are few
                 e = e + coverage_gain(self.coverage, self.camera, X_WC)
-        return e, var, (yaw_t, pitch_t)
+        return e, var, exact, (yaw_t, pitch_t)
 
-    def _fisher_eig(self, X_WC: torch.Tensor, batch: Minibatch | None) -> tuple[torch.Tensor, float]:
+    def _fisher_eig(self, X_WC: torch.Tensor, batch: Minibatch | None) -> tuple[torch.Tensor, float, bool]:
         """(the Fisher EIG (eig.eig) of the view X_WC [4, 4] over the masked splats, its variance
-        estimate): exact (variance 0) without a batch, else the Horvitz–Thompson estimate."""
+        estimate, exact?): see `_eig`."""
         keep = self._in_guard_band(X_WC.detach())
         rows = self.mask if keep is None else self.mask & keep  # the masked splats in view
         pi = None if batch is None else batch.inclusion(rows)
+        if pi is not None and np.all(pi[rows] == 1.0):  # the batch holds every one: exact
+            pi = None
         if pi is not None:
             rows = rows & (batch.u < pi)
         idx = np.flatnonzero(rows)
         if idx.size == 0:  # no scored splat in view: the terms no view changes
-            return torch.tensor(self.constant, dtype=self.dtype), 0.0
+            if pi is None:
+                self.last_terms = (idx, np.zeros(0))
+            return torch.tensor(self.constant, dtype=self.dtype), 0.0, pi is None
         T = self._terms(X_WC, keep, rows, idx)
         if pi is None:
             self.last_terms = (idx, T.detach().double().numpy())
-            return self.constant + T.sum(), 0.0
+            return self.constant + T.sum(), 0.0, True
         t = T.detach().double().numpy() / pi[idx]
         var = float(np.sum((1.0 - pi[idx]) * t * t))  # unbiased for Poisson sampling
-        return self.constant + (T / torch.as_tensor(pi[idx], dtype=T.dtype)).sum(), var
+        return self.constant + (T / torch.as_tensor(pi[idx], dtype=T.dtype)).sum(), var, False
 
     def _terms(self, X_WC: torch.Tensor, keep: np.ndarray | None, rows: np.ndarray, idx: np.ndarray):
         """[len(idx)] the view's EIG term T_i of the scored splats idx (rows [N] bool), with the
@@ -312,7 +328,7 @@ class ViewObjective:
     def _score(self, yaw: float, pitch: float, grad: bool, batch: Minibatch | None, kind: str,
                pitch_only: bool = False):
         autograd = grad and self.yaw_gradient is YawGradient.AUTOGRAD
-        e, var, leaves = self._eig(yaw, pitch, autograd, batch)
+        e, var, exact, leaves = self._eig(yaw, pitch, autograd, batch)
         g = self._gradient(e, leaves, yaw, pitch, batch, pitch_only) if grad else np.zeros(2)
         val = float(e.detach())
         if not math.isfinite(val):
@@ -320,8 +336,8 @@ class ViewObjective:
         g = np.where(np.isfinite(g), g, 0.0)
         self.evaluations += 1
         self.history.append({"yaw": wrap_angle(yaw), "pitch": float(pitch), "eig": val, "kind": kind,
-                             "batch": 0.0 if batch is None else batch.size, "variance": var})
-        if batch is None and (self.best is None or val > self.best[0]):
+                             "batch": 0.0 if exact else batch.size, "variance": var})
+        if exact and (self.best is None or val > self.best[0]):
             self.best = (val, wrap_angle(yaw), float(pitch))
         return val, var, g
 
@@ -509,27 +525,31 @@ def select_view(
     nominal_yaw = wrap_angle(nominal_yaw)
     if obj.trivial:
         return NbvResult(nominal_yaw, 0.0, 0.0, 0.0, 0, [], cfg.solver)
-    nominal_eig = obj.value(nominal_yaw, 0.0, kind="seed")
-    batch = _make_batch(obj, cfg, np.random.default_rng(cfg.seed), nominal_eig)
+    starts, vals, pilots = _starts(nominal_yaw, cfg), [], []
+    for y in starts:  # the ring, scored exactly: the nominal view first
+        vals.append(obj.value(y, 0.0, kind="seed"))
+        pilots.append(obj.last_terms)
+    batch = _make_batch(obj, cfg, np.random.default_rng(cfg.seed), pilots, vals)
     if cfg.solver == "bracket":
-        ends = [_bracket_search(obj, nominal_yaw, nominal_eig, cfg, batch)]
+        ends = [_bracket_search(obj, starts, vals, cfg, batch)]
         if obj.use_pitch:  # pitch: the gradient ascent at the best yaw
-            ends = [_ascend(obj, ends[0], cfg, batch, nominal_eig, pitch_only=True)]
+            ends = [_ascend(obj, ends[0], cfg, batch, vals[0], pitch_only=True)]
     else:
-        ends = _multistart(obj, nominal_yaw, nominal_eig, cfg, batch)
-    if batch is not None:  # the views chosen on estimates, scored on all masked splats
-        for x in ends:
+        ends = _multistart(obj, starts, vals, cfg, batch)
+    for x in ends:  # the views chosen on estimates, scored on all masked splats
+        if not any(h["batch"] == 0.0 and abs(wrap_angle(h["yaw"] - x[0])) < 1e-9 and h["pitch"] == x[1]
+                   for h in obj.history):
             obj.value(x[0], x[1], kind="final")
     e, yaw, pitch = obj.best
-    return NbvResult(yaw, pitch, e, nominal_eig, obj.evaluations, obj.history, cfg.solver)
+    return NbvResult(yaw, pitch, e, vals[0], obj.evaluations, obj.history, cfg.solver)
 
 
-def _multistart(obj: ViewObjective, nominal_yaw: float, nominal_eig: float, cfg: NbvConfig,
+def _multistart(obj: ViewObjective, starts: list[float], vals: list[float], cfg: NbvConfig,
                 batch: Minibatch | None) -> list[np.ndarray]:
-    """The ``cfg.refine_top`` best of the starts (`_starts`), each refined by `_ascend` or the
-    MathematicalProgram solver (which scores exactly); -> the ascents' end points [yaw, pitch]."""
-    starts = _starts(nominal_yaw, cfg)
-    vals = [nominal_eig] + [_scored(obj, y, 0.0, batch, "seed") for y in starts[1:]]
+    """The ``cfg.refine_top`` best of the starts (yaws, their EIG `vals`; the nominal first),
+    each refined by `_ascend` or the MathematicalProgram solver (which scores exactly); -> the
+    ascents' end points [yaw, pitch]."""
+    nominal_eig = vals[0]
     # Best starts first; ties keep the earlier (nominal first) start.
     order = sorted(range(len(starts)), key=lambda i: (-vals[i], i))[: cfg.refine_top]
     ends = []
@@ -578,18 +598,20 @@ class Minibatch:
 
 
 def _make_batch(obj: ViewObjective, cfg: NbvConfig, rng: np.random.Generator,
-                nominal_eig: float) -> Minibatch | None:
-    """The minibatch of a search (None: ``cfg.minibatch`` 0, every view exact), sized by its
-    pilot: the terms of the last view scored exactly (the nominal one, `obj.last_terms`, of EIG
-    `nominal_eig`), the smallest batch whose design variance there meets ``cfg.minibatch_rse``
-    of that EIG (`size_for_rse`), at most ``cfg.minibatch`` splats."""
+                pilots: list[tuple[np.ndarray, np.ndarray]], vals: list[float]) -> Minibatch | None:
+    """The minibatch of a search (None: ``cfg.minibatch`` 0, every view exact), sized on its
+    pilots, the ring's views scored exactly (`obj.last_terms` of each, EIG `vals`): the smallest
+    batch whose design variance meets ``cfg.minibatch_rse`` at every one (`size_for_rse`; the
+    ring looks every way, so a view that sees little does not set it alone), at most
+    ``cfg.minibatch`` splats."""
     if cfg.minibatch <= 0:
         return None
     bound = obj.sampling_bound()
-    size = cfg.minibatch
-    if cfg.minibatch_rse > 0 and obj.last_terms is not None:
-        rows, T = obj.last_terms  # the rest of the EIG (λ terms, coverage) is not sampled
-        size = size_for_rse(T, bound[rows], cfg.minibatch_rse, cfg.minibatch, offset=nominal_eig - float(T.sum()))
+    size = 1 if cfg.minibatch_rse > 0 else cfg.minibatch
+    for (rows, T), val in zip(pilots, vals):
+        if cfg.minibatch_rse > 0 and rows.size:  # the rest of the EIG (λ terms, coverage) is exact
+            size = max(size, size_for_rse(T, bound[rows], cfg.minibatch_rse, cfg.minibatch,
+                                          offset=val - float(T.sum())))
     return Minibatch(bound, rng.random(bound.shape[0]), float(size), cfg.minibatch, cfg.minibatch_rse)
 
 
@@ -656,20 +678,18 @@ class _Circle:
         return {self.best_of(r) for r in range(run)}
 
 
-def _bracket_search(obj: ViewObjective, nominal_yaw: float, nominal_eig: float, cfg: NbvConfig,
+def _bracket_search(obj: ViewObjective, ring: list[float], vals: list[float], cfg: NbvConfig,
                     batch: Minibatch | None) -> np.ndarray:
     """The yaw search of the "bracket" solver; -> [yaw, 0] of the best view it scored.
 
-    The nominal yaw and ``cfg.seeds`` more, evenly spaced, are scored (the ring). Each of the
-    ``cfg.refine_top`` best starts then gets a run of at most ``cfg.max_iterations``
-    evaluations: a start higher than its ring neighbours brackets a maximum with them already;
-    another first climbs towards its higher neighbour (`_climb`). `_refine` then closes in on
-    the maximum. The runs share the views scored, and a run that reaches an earlier run's
-    views stops: that maximum is found.
+    The ring: the nominal yaw and ``cfg.seeds`` more, evenly spaced (`_starts`), their EIG
+    `vals`. Each of the ``cfg.refine_top`` best starts then gets a run of at most
+    ``cfg.max_iterations`` evaluations: a start higher than its ring neighbours brackets a
+    maximum with them already; another first climbs towards its higher neighbour (`_climb`).
+    `_refine` then closes in on the maximum. The runs share the views scored, and a run that
+    reaches an earlier run's views stops: that maximum is found.
     """
-    circle = _Circle(nominal_yaw)
-    ring = _starts(nominal_yaw, cfg)
-    vals = [nominal_eig] + [_scored(obj, y, 0.0, batch, "seed") for y in ring[1:]]
+    circle, nominal_eig = _Circle(ring[0]), vals[0]
     for y, v in zip(ring, vals):
         circle.add(y, v, RING)
 

@@ -140,9 +140,12 @@ def test_v_model_finds_a_kink_exactly_and_the_search_climbs_to_it():
     # near chord extended over the interval.
     left, apex_left = _v_bound(pts, -1)
     assert apex_left is None and left == pytest.approx(f(0.9) + 7.0 / 3.0 * 0.05)
+    from drake_riskview.nbv import _starts
+
     obj = _CosineObjective(f)
     cfg = NbvConfig(min_step=1e-4)
-    x = _bracket_search(obj, 0.0, obj.value(0.0), cfg, None)
+    ring = _starts(0.0, cfg)
+    x = _bracket_search(obj, ring, [obj.value(y) for y in ring], cfg, None)
     assert x[0] == pytest.approx(1.0, abs=1e-3) and x[1] == 0.0
     assert len(obj.history) <= cfg.seeds + 1 + cfg.refine_top * cfg.max_iterations
     assert _Circle(0.0).unwrap(2 * math.pi + 0.5) == pytest.approx(0.5)
@@ -223,7 +226,8 @@ def test_minibatch_variant_is_close():
     n = len(g)
     args = (g, [0, 0], 0.0, CAM, X_BC, np.ones(n, bool), np.ones(n))
     full = select_view(*args, NbvConfig(render_scale=1.0), fisher_fn=fisher_diagonal, render_cfg=RC)
-    mb = select_view(*args, NbvConfig(render_scale=1.0, minibatch=300), fisher_fn=fisher_diagonal, render_cfg=RC)
+    mb = select_view(*args, NbvConfig(render_scale=1.0, minibatch=60, minibatch_rse=0.0),
+                     fisher_fn=fisher_diagonal, render_cfg=RC)
     assert any(h["batch"] for h in mb.history)
     assert mb.eig >= 0.95 * full.eig and mb.eig >= mb.nominal_eig
 
@@ -548,8 +552,8 @@ def test_minibatch_estimate_is_unbiased_and_its_variance_estimate_matches(tiny_r
 
 
 def test_a_budget_holding_every_splat_is_the_exact_search_and_a_small_one_stays_safe(tiny_room):
-    """Budget off, or one no smaller than the masked splats (every π = 1): the same views and
-    EIG. A small budget (a third of the masked splats in view): views are scored on samples,
+    """Budget off, or one no smaller than the masked splats (every π = 1, so every view is
+    exact): the same views and EIG. A small budget (a third of the masked splats in view): views are scored on samples,
     the chosen one exactly, never worse than the nominal view."""
     g, p, cam, mask, w, yaw = tiny_room
     args = (g, p, yaw - 1.0, cam, X_BC, mask, w)
@@ -559,7 +563,8 @@ def test_a_budget_holding_every_splat_is_the_exact_search_and_a_small_one_stays_
     whole = select_view(*args, NbvConfig(minibatch=len(g), minibatch_rse=0.0), **kw)
     assert (whole.eig, whole.nominal_eig) == (off.eig, off.nominal_eig)
     assert whole.yaw == pytest.approx(off.yaw, abs=1e-12)
-    assert [h["eig"] for h in whole.history[:-1]] == [h["eig"] for h in off.history]
+    # Every view of the search held all its masked splats: scored exactly, no re-score at the end.
+    assert [(h["eig"], h["batch"]) for h in whole.history] == [(h["eig"], 0.0) for h in off.history]
     small = select_view(*args, NbvConfig(minibatch=400, minibatch_rse=0.05), **kw)
     batched = [h for h in small.history if h["batch"] > 0]
     assert batched and small.history[-1]["kind"] == "final" and small.history[-1]["batch"] == 0.0
