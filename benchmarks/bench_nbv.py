@@ -2,7 +2,8 @@
 NbvConfig.render_scale), EIG evaluations per NBV, and the EIG reached relative to a 360-bin dense
 sweep (same run), against the 36-bin sweep, random, nominal and global-FisherRF baselines, the
 gradient ascent (``gradient_*``: the default solver before the bracketing search) and the same
-ascent with the exact autograd yaw gradient (``autograd_*``). Times are the best of 3 calls.
+ascent with the exact autograd yaw gradient (``autograd_*``). Times are the best of 3 calls,
+the four searches of a pose called in turn.
 
 Map: a synthetic box room (``splats.random_room_map``) with a Fisher prior from a few training
 views, not a mapped scene (``map_source`` says so); weights by graph distance on the room's free
@@ -150,12 +151,19 @@ def room_inputs(gmap, xy, cfg: NbvConfig):
 
 def timed(fn):
     """(fn(), its best time of 3 calls in seconds): every call is the same work."""
-    t, out = math.inf, None
-    for _ in range(3):
-        t0 = time.perf_counter()
-        out = fn()
-        t = min(t, time.perf_counter() - t0)
-    return out, t
+    return timed_together([fn])[0]
+
+
+def timed_together(fns, repeats: int = 3) -> list[tuple]:
+    """[(fn(), its best time of `repeats` calls in seconds)] for each of `fns`, called in turn
+    round by round, so that every one meets the machine's slow and fast phases alike."""
+    best, outs = [math.inf] * len(fns), [None] * len(fns)
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[k] = fn()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return list(zip(outs, best))
 
 
 def pose_row(gmap, xy, yaw, camera, X_BC, cfg: NbvConfig, rcfg: RenderConfig) -> dict:
@@ -164,11 +172,12 @@ def pose_row(gmap, xy, yaw, camera, X_BC, cfg: NbvConfig, rcfg: RenderConfig) ->
     mask, w = room_inputs(gmap, xy, cfg)
     a = (gmap, xy, yaw, camera, X_BC, mask, w)
     kw = dict(fisher_fn=fisher_diagonal, render_cfg=rcfg)
-    res, nbv_s = timed(lambda: select_view(*a, cfg, **kw))
-    grad, grad_s = timed(lambda: select_view(*a, replace(cfg, solver="gradient"), **kw))
-    exact, exact_s = timed(lambda: select_view(
-        *a, replace(cfg, solver="gradient", yaw_gradient=YawGradient.AUTOGRAD.value), **kw))
-    s36, s36_s = timed(lambda: sweep_view(*a, cfg, n_bins=36, **kw))
+    (res, nbv_s), (s36, s36_s), (grad, grad_s), (exact, exact_s) = timed_together([
+        lambda: select_view(*a, cfg, **kw),
+        lambda: sweep_view(*a, cfg, n_bins=36, **kw),
+        lambda: select_view(*a, replace(cfg, solver="gradient"), **kw),
+        lambda: select_view(*a, replace(cfg, solver="gradient", yaw_gradient=YawGradient.AUTOGRAD.value), **kw),
+    ])
     dense = sweep_view(*a, cfg, n_bins=360, **kw)
     opt = max(dense.eig, res.eig, s36.eig, exact.eig, grad.eig)
     rnd = random_view(*a, cfg, seed=1, **kw)
