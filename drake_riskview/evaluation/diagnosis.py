@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import time
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,13 +40,12 @@ from drake_riskview.cores import risk_from_map, risk_grid, safety_alpha_fn
 from drake_riskview.errors import InputError, OutputWriteError
 from drake_riskview.evaluation.ablation import interval_text
 from drake_riskview.evaluation.cache import checksum
-from drake_riskview.evaluation.records import finished, new_record
+from drake_riskview.evaluation.records import finished, new_record, record_exception
 from drake_riskview.evaluation.replay import YawRule, replay_run
 from drake_riskview.evaluation.spec import Job, job_scenario
 from drake_riskview.evaluation.stats import finite, finite_mean, paired_test
 from drake_riskview.evaluation.tables import markdown_table
 from drake_riskview.evaluation.variants import Variant, as_variant, baseline_pairs
-from drake_riskview.interrupts import describe, interrupt_in
 from drake_riskview.observed import ObservedSpace
 from drake_riskview.report import SceneTruth, save_keyframe_table, scene_truth
 from drake_riskview.ruler import RULER_KEYS, ruler_metrics
@@ -214,13 +212,7 @@ def diagnose(job: DiagnosisJob) -> dict:
                                            as_variant(job.nbv_variant), Path(job.out_dir))
         rec["status"], rec["reason"] = RunState.DONE.value, "scored"
     except BaseException as e:
-        stop = interrupt_in(e)
-        if stop is None and not isinstance(e, Exception):
-            raise
-        if stop is not None:
-            rec["status"], rec["reason"] = RunState.INTERRUPTED.value, describe(stop)
-        else:
-            rec["error"], rec["traceback"] = f"{type(e).__name__}: {e}", traceback.format_exc()
+        record_exception(rec, e)
     rec["wall_time_s"] = time.perf_counter() - t0
     rec = json_safe(rec)
     if rec["status"] == RunState.DONE.value:

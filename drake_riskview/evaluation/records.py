@@ -12,9 +12,11 @@ a run's nbv.csv (report.save_nbv_csv writes it).
 from __future__ import annotations
 
 import enum
+import traceback
 from pathlib import Path
 
 from drake_riskview.errors import InputError
+from drake_riskview.interrupts import describe, interrupt_in
 from drake_riskview.report import NBV_CSV_HEADER
 from drake_riskview.status import RunState
 
@@ -34,6 +36,18 @@ def failed_record(job, reason: str, e: BaseException) -> dict:
 def interrupted_record(job, reason: str) -> dict:
     """The record of the first job a sweep did not run because it was interrupted."""
     return new_record(job, status=RunState.INTERRUPTED.value, reason=reason, error=None)
+
+
+def record_exception(record: dict, e: BaseException) -> None:
+    """Put what ended a job by raising `e` into its record: an interrupt (also one handed back
+    wrapped) as state interrupted, an error with its traceback; anything else is raised again."""
+    stop = interrupt_in(e)
+    if stop is None and not isinstance(e, Exception):
+        raise e
+    if stop is not None:
+        record["status"], record["reason"] = RunState.INTERRUPTED.value, describe(stop)
+    else:
+        record["error"], record["traceback"] = f"{type(e).__name__}: {e}", traceback.format_exc()
 
 
 def run_failed(record: dict) -> bool:

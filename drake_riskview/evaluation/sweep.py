@@ -34,6 +34,7 @@ from drake_riskview.evaluation.records import (
     failed_record,
     interrupted_record,
     new_record,
+    record_exception,
     run_failed,
 )
 from drake_riskview.evaluation.spec import Job, job_scenario
@@ -72,14 +73,7 @@ def run_job(job: Job) -> dict:
         if rec["status"] != RunState.INTERRUPTED.value:
             _evaluate(rec, job, scenario, stash, geometry)
     except BaseException as e:
-        stop = interrupt_in(e)
-        if stop is None and not isinstance(e, Exception):
-            raise
-        if stop is not None:
-            rec["status"], rec["reason"] = RunState.INTERRUPTED.value, describe(stop)
-        else:
-            rec["error"] = f"{type(e).__name__}: {e}"
-            rec["traceback"] = traceback.format_exc()
+        record_exception(rec, e)
     rec["wall_time_s"] = time.perf_counter() - t0
     return json_safe(rec)
 
