@@ -110,6 +110,22 @@ def fisher_diagonal(
     scored = _scored_rows(scored, N, dev)
     if N == 0 or (scored is not None and not bool(scored.any())):
         return out
+    found = _per_splat_fisher(gmap, camera, X_WC, keys, cfg, cw, create_graph, scored)
+    if found is None:
+        return out
+    index, per_splat, n_theta = found
+    acc = {"means": per_splat[:, :3], "opacities": per_splat[:, n_theta: n_theta + 1],
+           "colors": per_splat[:, n_theta + 1:], "log_scales": per_splat[:, 3:n_theta]}
+    for k in keys:
+        out[k] = out[k].index_add(0, index, acc[k])
+    return out
+
+
+def _per_splat_fisher(gmap, camera, X_WC, keys, cfg, cw, create_graph, scored):
+    """(projected splat indices [n], their Fisher columns [n, n_theta + 1 + 3], n_theta) of the
+    view, or None when no splat projects or none has a Fisher; the columns are the geometric
+    parameters (means, log-scales), opacity and colour."""
+    dtype, dev = gmap.dtype, gmap.device
     means = gmap.means.detach().requires_grad_(True)
     log_scales = gmap.log_scales.detach().requires_grad_("log_scales" in keys)
     quats = None if gmap.quats is None else gmap.quats.detach()
@@ -125,7 +141,7 @@ def fisher_diagonal(
             proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d,
                                      compiled=False)
         if proj.index.shape[0] == 0:
-            return out
+            return None
         want = None if scored is None else scored[proj.index]  # [n] per projected splat
         jac = (_scored_jacobian(proj, want, means, log_scales, quats, camera, X_WC, cfg.eps2d) if few
                else _projection_jacobian(proj, thetas, create_graph))
@@ -136,14 +152,7 @@ def fisher_diagonal(
                 per_splat = per_splat * want[:, None].to(per_splat.dtype)
         else:
             per_splat = _per_splat_compiled(proj, o, c, jac, camera, bg, cw, cfg, want)
-    if per_splat is None:
-        return out
-    n_theta = jac.shape[2]
-    acc = {"means": per_splat[:, :3], "opacities": per_splat[:, n_theta: n_theta + 1],
-           "colors": per_splat[:, n_theta + 1:], "log_scales": per_splat[:, 3:n_theta]}
-    for k in keys:
-        out[k] = out[k].index_add(0, proj.index, acc[k])
-    return out
+    return None if per_splat is None else (proj.index, per_splat, jac.shape[2])
 
 
 def _scored_rows(scored, n: int, device) -> torch.Tensor | None:
