@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from drake_riskview.evaluation.ablation import interval_text, radii_of
 from drake_riskview.evaluation.stats import CI_LEVEL, holm, paired_test
 from drake_riskview.evaluation.tables import markdown_table
-from drake_riskview.evaluation.variants import BASELINE, Variant
+from drake_riskview.evaluation.variants import Variant, baseline_pairs
 
 ALPHA = 1.0 - CI_LEVEL  # the family-wise error rate of each claim
 
@@ -63,10 +63,9 @@ def _nbv(name: str, label: str, metric: str, direction: int, primary: bool = Fal
 def policy_claims(variants) -> list[Claim]:
     """For each NBV variant other than ours among `variants` (names) whose baseline
     (`variants.BASELINE`) is there too: the primary endpoints and the wall time against it."""
-    present = set(variants)
     out = []
-    for v, base in BASELINE.items():
-        if v is Variant.OURS or v.value not in present or base.value not in present:
+    for v, base in baseline_pairs(variants):
+        if v is Variant.OURS:
             continue
         vs = f"{v.value} − {base.value}"
         out += [Claim(f"{v.value} better than {base.value}: {name}", f"{label}, {vs}", metric, base,
@@ -138,7 +137,8 @@ def _family(claim: Claim, cells: list[dict]) -> list[dict]:
     for (scene, preset), t, ph in zip(keys, tests, p_holm):
         row = {"claim": claim.name, "scene": scene, "preset": preset, "quantity": claim.label,
                "primary": claim.primary, "subject": claim.subject.value,
-               "versus": None if claim.versus is None else claim.versus.value, "sensing": ours[(scene, preset)].get("sensing"), **t, "p_holm": ph}
+               "versus": None if claim.versus is None else claim.versus.value,
+               "sensing": ours[(scene, preset)].get("sensing"), **t, "p_holm": ph}
         rows.append({**row, "verdict": verdict(row, claim.direction).value})
     return rows
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from drake_riskview.evaluation.claims import Verdict, claim_rows
 from drake_riskview.evaluation.tables import markdown_table
-from drake_riskview.evaluation.variants import BASELINE, Variant
+from drake_riskview.evaluation.variants import Variant, baseline_pairs
 
 MAX_WALL_RATIO = 1.25  # the most wall time a candidate may cost over its baseline
 
@@ -49,12 +49,9 @@ def candidates(cells: list[dict], preset: str = "default") -> list[dict]:
     """One row per NBV variant of the summary's `preset` cells that has its baseline: wall
     ratio, goals, scenes held / reversed, eligible, score."""
     cells = [c for c in cells if c["preset"] == preset]
-    present = {c["variant"] for c in cells}
     rows = claim_rows(cells)
     out = []
-    for v, b in BASELINE.items():
-        if v.value not in present or b.value not in present:
-            continue
+    for v, b in baseline_pairs(c["variant"] for c in cells):
         ratio, gv, gb = _wall_and_goals(cells, v, b)
         held, rev = _scenes_with(rows, v, b, Verdict.HOLDS), _scenes_with(rows, v, b, Verdict.REVERSED)
         eligible = ratio is not None and ratio <= MAX_WALL_RATIO and gv >= gb
