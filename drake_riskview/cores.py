@@ -353,8 +353,7 @@ def coverage_cells(handle: MapHandle, plan: PlanSnapshot, p_WB: np.ndarray, grid
     if plan.mask is None:
         region, box = (lambda q: np.ones(len(q), bool)), None
     else:
-        c2, r = np.asarray(plan.mask.centers, float)[:, :2], np.asarray(plan.mask.radii, float)
-        region, box = plan.mask.contains, ((c2 - r[:, None]).min(0), (c2 + r[:, None]).max(0))
+        region, box = plan.mask.contains, plan.mask.xy_bounds()
     p_WO = np.r_[np.asarray(p_WB, float)[:2], float(np.asarray(X_BC)[2, 3])]
 
     def weights(q):

@@ -628,6 +628,11 @@ class ForwardMask:
         """Indices [M] of the splat means [N, 3] inside the mask."""
         return np.nonzero(self.contains(means))[0]
 
+    def xy_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo [2], hi [2]) metres: the x-y box that holds the whole mask."""
+        c, r = np.asarray(self.centers, float)[:, :2], np.asarray(self.radii, float)[:, None]
+        return (c - r).min(0), (c + r).max(0)
+
 
 def forward_mask(path: np.ndarray, alpha_at_path: np.ndarray, beta1: float, beta2: float) -> ForwardMask:
     """r_mask(z_k) = β₁ exp(−β₂ α(z_k)) around each path point. path [K, D] metres,

@@ -191,6 +191,12 @@ def test_forward_mask_contains_and_select(rng):
     m2 = forward_mask(path[:, :2], np.array([0.5, 0.5]), 1.5, 1.0)
     ref2 = np.min(np.linalg.norm(pts[:, None, :2] - path[None, :, :2], axis=2), axis=1) <= m2.radii[0]
     assert np.array_equal(m2.contains(pts), ref2)
+    # The x-y box holds every point inside, and it is tight: the discs touch each of its sides.
+    lo, hi = m2.xy_bounds()
+    inside = pts[ref2, :2]
+    assert np.all(inside >= lo) and np.all(inside <= hi)
+    r = m2.radii[0]
+    np.testing.assert_allclose([*lo, *hi], [-r, -r, 1.0 + r, r])
     with pytest.raises(InputError):
         forward_mask(path, np.array([np.nan, 0.0]), 1.5, 1.0)
 
