@@ -18,10 +18,10 @@ from drake_riskview.cores import risk_from_map, risk_grid
 from drake_riskview.evaluation import diagnosis as D
 from drake_riskview.evaluation.benchmark import run_benchmark
 from drake_riskview.evaluation.records import read_nbv_csv
-from drake_riskview.evaluation.replay import YawRule, read_keyframes, replay_run
+from drake_riskview.evaluation.replay import YawRule, read_keyframes, replay_run, same_schedule, yaw_change_mean_rad
 from drake_riskview.evaluation.spec import job_scenario, make_jobs
 from drake_riskview.protocol import SEED_REASON, CaptureKind, NbvYaws, PlanKind, PlanSnapshot
-from drake_riskview.report import scene_truth
+from drake_riskview.report import KEYFRAME_DTYPE, scene_truth
 from drake_riskview.ruler import ruler_metrics
 from drake_riskview.run import run_scenario
 from drake_riskview.scenes import scene_geometry
@@ -180,6 +180,43 @@ def test_a_path_scored_on_its_own_map_is_the_runs_own_score(bench):
     assert e["baseline_map_nbv_path"]["gt_surface_samples"] == e["nbv"]["gt_surface_samples"]
     assert e["baseline_map_nbv_path"]["splats"] == e["baseline"]["splats"]
     assert e["baseline_map_nbv_path"]["gt_surface_missed_frac"] != e["nbv"]["gt_surface_missed_frac"]
+
+
+def test_runs_of_one_capture_schedule_are_their_own_replays(bench, tmp_path, monkeypatch):
+    """A pair whose keyframes match (here one run as both, as under `paper`, where the NBV's
+    mask is empty) is not replayed: each replay entry is the matching cross-map entry."""
+    def no_replay(*args, **kwargs):
+        raise AssertionError("replayed a pair of one schedule")
+    monkeypatch.setattr(D, "replay_run", no_replay)
+    run = bench["runs"]["nominal"]
+    sc = bench["scenario"]
+    e = D.diagnosis_entries({D.NBV: sc, D.BASE: sc}, {D.NBV: run, D.BASE: run}, D.as_variant("ours"), tmp_path)
+    for replay, cross in D.SAME_SCHEDULE.items():
+        assert {k: v for k, v in e[replay].items() if k not in ("yaw_change_mean_rad", "same_schedule")} == e[cross]
+        assert e[replay]["yaw_change_mean_rad"] == 0.0 and e[replay]["same_schedule"]
+    assert e["baseline_path_nbv_yaws"] == e["nbv_path_baseline_yaws"]
+    assert not list(tmp_path.iterdir())
+
+
+def _table(kinds: list[str]) -> np.ndarray:
+    t = np.zeros(len(kinds), dtype=KEYFRAME_DTYPE)
+    t["capture"], t["kind"], t["t_s"] = np.arange(len(kinds)), kinds, np.arange(len(kinds)) * 0.5
+    t["x_m"], t["yaw_rad"], t["target_yaw_rad"] = np.linspace(0.0, 1.0, len(kinds)), 0.3, np.nan
+    return t
+
+
+def test_same_schedule_allows_other_yaws_at_waypoint_views_only():
+    kinds = [CaptureKind.SEED.value, CaptureKind.WAYPOINT.value, CaptureKind.WAYPOINT.value]
+    a = _table(kinds)
+    assert same_schedule(a, a.copy())
+    b = a.copy()
+    b["yaw_rad"][1:], b["est_yaw_rad"][1:], b["target_yaw_rad"][1:] = 1.2, 1.1, 1.2
+    assert same_schedule(a, b) and yaw_change_mean_rad(b, a) == pytest.approx(0.9)
+    for column, row in (("yaw_rad", 0), ("x_m", 1), ("t_s", 2)):
+        c = a.copy()
+        c[column][row] += 0.1
+        assert not same_schedule(a, c), (column, row)
+    assert not same_schedule(a, a[:2])
 
 
 def test_the_benchmark_writes_the_diagnosis_and_caches_it(bench):

@@ -41,7 +41,7 @@ from drake_riskview.errors import InputError, OutputWriteError
 from drake_riskview.evaluation.ablation import interval_text
 from drake_riskview.evaluation.cache import checksum
 from drake_riskview.evaluation.records import finished, new_record, record_exception
-from drake_riskview.evaluation.replay import YawRule, replay_run
+from drake_riskview.evaluation.replay import YawRule, read_keyframes, replay_run, same_schedule, yaw_change_mean_rad
 from drake_riskview.evaluation.spec import Job, job_scenario
 from drake_riskview.evaluation.stats import finite, finite_mean, paired_test
 from drake_riskview.evaluation.tables import markdown_table
@@ -63,6 +63,10 @@ CROSS = {NBV: (NBV, NBV), BASE: (BASE, BASE), "nbv_map_baseline_path": (NBV, BAS
          "baseline_map_nbv_path": (BASE, NBV)}
 # entry -> (the run whose captures are replayed, around its own path; the replay's yaw rule)
 REPLAYS = {"baseline_path_nbv_yaws": (BASE, YawRule.NBV), "nbv_path_baseline_yaws": (NBV, YawRule.NOMINAL)}
+# replay entry -> the cross-map entry that is it when the two runs share one capture schedule
+# (replay.same_schedule): the NBV run is then the baseline's schedule with the NBV's own yaws,
+# and the baseline the NBV run's schedule at nominal heading; nothing is replayed.
+SAME_SCHEDULE = {"baseline_path_nbv_yaws": "nbv_map_baseline_path", "nbv_path_baseline_yaws": "baseline_map_nbv_path"}
 
 
 @dataclass(frozen=True)
@@ -178,7 +182,8 @@ def diagnosis_entries(scenarios: dict[str, object], run_dirs: dict[str, str], nb
     """The six entries (module docstring) of the runs `run_dirs` ({NBV: folder, BASE: folder},
     runs of `scenarios` {NBV: its scenario, BASE: the baseline's}; one scene); the NBV yaws
     are `nbv_variant`'s with its scenario's NBV settings. Each replay's map and keyframes go
-    into `out` (``<entry>_map.ply``, ``<entry>_keyframes.csv/.npy``)."""
+    into `out` (``<entry>_map.ply``, ``<entry>_keyframes.csv/.npy``); two runs of one capture
+    schedule are their own replays (`SAME_SCHEDULE`)."""
     geometry = scene_geometry(scenarios[NBV])
     truth = scene_truth(scenarios[NBV], geometry)
     if truth.clearance_fn is None:
@@ -187,6 +192,11 @@ def diagnosis_entries(scenarios: dict[str, object], run_dirs: dict[str, str], nb
     runs = {r: read_run(d, scenarios[r], grid3) for r, d in run_dirs.items()}
     entries = {name: score_map(scenarios[m], truth, runs[m].gmap, runs[m].observed, runs[p].path, grid3)
                for name, (m, p) in CROSS.items()}
+    tables = {r: read_keyframes(d)[0] for r, d in run_dirs.items()}
+    if same_schedule(tables[NBV], tables[BASE]):
+        yaw = yaw_change_mean_rad(tables[NBV], tables[BASE])
+        return {**entries, **{name: {**entries[run], "yaw_change_mean_rad": yaw, "same_schedule": True}
+                              for name, run in SAME_SCHEDULE.items()}}
     for name, (r, rule) in REPLAYS.items():
         rep, source = replay_run(scenarios[r], run_dirs[r], rule, geometry=geometry, variant=nbv_variant,
                                  nbv_scenario=scenarios[NBV])

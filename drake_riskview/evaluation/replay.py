@@ -67,11 +67,38 @@ class Replay:
 
     def yaw_change_mean_rad(self, source: np.ndarray) -> float | None:
         """Mean |new − source yaw| (radians) over the waypoint views (None without any)."""
-        views = self.keyframes["kind"] == CaptureKind.WAYPOINT.value
-        if not views.any():
-            return None
-        d = [abs(wrap_angle(a - b)) for a, b in zip(self.keyframes["yaw_rad"][views], source["yaw_rad"][views])]
-        return float(np.mean(d))
+        return yaw_change_mean_rad(self.keyframes, source)
+
+
+def yaw_change_mean_rad(keyframes: np.ndarray, source: np.ndarray) -> float | None:
+    """Mean |yaw − source yaw| (radians) over the waypoint views of two keyframe tables of one
+    capture schedule ([N] `KEYFRAME_DTYPE` each; None without a waypoint view)."""
+    views = keyframes["kind"] == CaptureKind.WAYPOINT.value
+    if not views.any():
+        return None
+    d = [abs(wrap_angle(a - b)) for a, b in zip(keyframes["yaw_rad"][views], source["yaw_rad"][views])]
+    return float(np.mean(d))
+
+
+_YAW_COLUMNS = ("yaw_rad", "est_yaw_rad", "target_yaw_rad")
+
+
+def same_schedule(a: np.ndarray, b: np.ndarray) -> bool:
+    """True when two runs' keyframes ([N] `KEYFRAME_DTYPE` each) are the same captures, at the
+    same times and base positions, differing at most in the yaws of their waypoint views: then
+    each run is the other's path and schedule under its own yaw rule, which is what a replay
+    with that rule approximates (diagnosis.py takes the runs themselves)."""
+    if a.shape != b.shape:
+        return False
+    if any(not _equal(a[n], b[n]) for n in KEYFRAME_DTYPE.names if n not in _YAW_COLUMNS):
+        return False
+    fixed = a["kind"] != CaptureKind.WAYPOINT.value
+    return all(_equal(a[n][fixed], b[n][fixed]) for n in _YAW_COLUMNS)
+
+
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """Element-wise equal columns, NaN equal to NaN (a view without a target yaw)."""
+    return np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
 
 
 def read_keyframes(run_dir) -> tuple[np.ndarray, dict[int, dict]]:
