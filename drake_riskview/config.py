@@ -94,7 +94,7 @@ class NbvObjective(enum.Enum):
 
 
 class StopRule(enum.Enum):
-    """Early stop of the NBV ascent (nbv.step_gain): what a step's EIG gain is divided by."""
+    """Early stop of the NBV ascent (view_search.step_gain): what a step's EIG gain is divided by."""
 
     RELATIVE_STEP = "relative_step"  # the EIG before the step
     NOMINAL_GAIN = "nominal_gain"  # the nominal view's EIG
@@ -371,7 +371,7 @@ class NbvConfig:
     weight_b: float = 0.5  # 1 / metres
     unreachable_distance: float = -1.0  # metres for splats with no graph path; < 0 = Euclidean
     render_scale: float = 0.5  # NBV renders at this fraction of the camera resolution
-    # One of NBV_SOLVERS. "bracket" (nbv._bracket_search): from the best starts, a climb to a
+    # One of NBV_SOLVERS. "bracket" (view_search.bracket_search): from the best starts, a climb to a
     # bracket of the peak and a kink (V) model of it, no gradient. It replaced "gradient"
     # (Riemannian gradient ascent, the paper's; presets/paper.yaml keeps it) as the default: on
     # the NBV benchmark it reaches the dense sweep's optimum in about a third of the
@@ -399,7 +399,7 @@ class NbvConfig:
     # Splats outside this multiple of the view frustum (centre direction, as gsplat's 1.3) are
     # left out of the NBV Fisher; <= 0 keeps every splat in front of the near plane.
     guard_band: float = 1.3
-    # The splat budget of one view (nbv.Minibatch): 0 = every masked splat in view (the exact
+    # The splat budget of one view (view_search.Minibatch): 0 = every masked splat in view (the exact
     # sum); else the search scores its views on an importance sample of them (Poisson sampling,
     # probability ∝ nbv.ViewObjective.sampling_bound, Horvitz–Thompson estimate) of at most this
     # many, the smallest whose relative standard error meets minibatch_rse at every start of the

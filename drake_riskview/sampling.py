@@ -1,5 +1,5 @@
 """Poisson sampling with unequal probabilities and the Horvitz–Thompson estimator: the
-importance-sampled minibatch the NBV scores a view's splats on (nbv.Minibatch).
+importance-sampled minibatch the NBV scores a view's splats on (view_search.Minibatch).
 
 Unit i (a splat) enters the sample on its own with probability π_i = min(1, c b_i), b_i ≥ 0 a
 size measure about proportional to the unit's value y_i, c chosen so that the expected sample

@@ -23,7 +23,7 @@ STAGES = [
                  "metrics_image"]),
     ("risk", ["avar", "risk_field", "risk_local"]),
     ("planning", ["planning", "exploration"]),
-    ("nbv", ["eig", "coverage", "sampling", "nbv"]),
+    ("nbv", ["eig", "coverage", "sampling", "view_search", "nbv"]),
     ("loop", ["protocol", "cores", "supervisor", "base_motion", "metrics", "figures", "viz", "systems",
               "loop"]),
     ("report", ["report", "ruler", "plan_map", "run"]),

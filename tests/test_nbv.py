@@ -130,7 +130,7 @@ def test_bracket_search_reaches_the_dense_optimum_within_its_budget(make, seed):
 def test_v_model_finds_a_kink_exactly_and_the_search_climbs_to_it():
     """On f(ψ) = 10 − 7|ψ − 1| (a kink, straight sides) the V of two chords meets at the
     apex; the search reaches it to min_step from a ring that misses it."""
-    from drake_riskview.nbv import _bracket_search, _Circle, _v_bound
+    from drake_riskview.view_search import _Circle, _v_bound, bracket_search
 
     f = lambda y: 10.0 - 7.0 * abs(wrap_angle(y - 1.0))  # noqa: E731
     pts = {o: (x, f(x)) for o, x in zip((-2, -1, 0, 1, 2), (0.8, 0.85, 0.9, 1.2, 1.25))}
@@ -140,12 +140,12 @@ def test_v_model_finds_a_kink_exactly_and_the_search_climbs_to_it():
     # near chord extended over the interval.
     left, apex_left = _v_bound(pts, -1)
     assert apex_left is None and left == pytest.approx(f(0.9) + 7.0 / 3.0 * 0.05)
-    from drake_riskview.nbv import _starts
+    from drake_riskview.view_search import ring_starts
 
     obj = _CosineObjective(f)
     cfg = NbvConfig(min_step=1e-4)
-    ring = _starts(0.0, cfg)
-    x = _bracket_search(obj, ring, [obj.value(y) for y in ring], cfg, None)
+    ring = ring_starts(0.0, cfg)
+    x = bracket_search(obj, ring, [obj.value(y) for y in ring], cfg, None)
     assert x[0] == pytest.approx(1.0, abs=1e-3) and x[1] == 0.0
     assert len(obj.history) <= cfg.seeds + 1 + cfg.refine_top * cfg.max_iterations
     assert _Circle(0.0).unwrap(2 * math.pi + 0.5) == pytest.approx(0.5)
@@ -384,7 +384,7 @@ def test_paper_stop_rule_gain_in_units_of_the_nominal_eig():
     import dataclasses
 
     from drake_riskview.config import StopRule
-    from drake_riskview.nbv import _ascend, step_gain
+    from drake_riskview.view_search import ascend, step_gain
 
     assert step_gain(12.0, 10.0, 4.0, StopRule.NOMINAL_GAIN) == pytest.approx(0.5)
     assert step_gain(12.0, 10.0, 4.0, StopRule.RELATIVE_STEP) == pytest.approx(0.2)
@@ -394,7 +394,7 @@ def test_paper_stop_rule_gain_in_units_of_the_nominal_eig():
     runs = {}
     for rule in ("nominal_gain", "relative_step"):
         obj = _CosineObjective()
-        _ascend(obj, np.array([-1.0, 0.0]), dataclasses.replace(paper, stop_rule=rule), None, nominal)
+        ascend(obj, np.array([-1.0, 0.0]), dataclasses.replace(paper, stop_rule=rule), None, nominal)
         (runs[rule],) = _ascent_runs(obj.history)
     r = np.asarray(runs["nominal_gain"])
     gains = np.diff(r) / nominal
@@ -521,8 +521,8 @@ def test_minibatch_estimate_is_unbiased_and_its_variance_estimate_matches(tiny_r
     the exact EIG (within 3 standard errors), their spread is the design variance and the
     variance estimate averages to it; each draw renders the Fisher chain rule for its sample
     alone (about `size` splats of the several hundred in view)."""
-    from drake_riskview.nbv import Minibatch
     from drake_riskview.sampling import ht_variance
+    from drake_riskview.view_search import Minibatch
 
     g, p, cam, mask, w, yaw = tiny_room
     counts = []
