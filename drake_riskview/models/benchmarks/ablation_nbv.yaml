@@ -5,7 +5,8 @@
 # 36-bin sweep with 3 seeds.
 name: ablation_nbv
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
-presets: [default, paper, paper_scaled]
+# Jobs run preset by preset in this order: the shipped preset's cells are complete first.
+presets: [default, paper_scaled, paper]
 variants: [ours, nominal, random, sweep36]
 variant_seeds: {random: 3, sweep36: 3}
 max_wall_time_per_run: 420.0
