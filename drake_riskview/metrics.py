@@ -85,12 +85,18 @@ def _count_runs(mask: np.ndarray) -> int:
     return int(mask[0]) + int(np.count_nonzero(mask[1:] & ~mask[:-1]))
 
 
-def goal_reached(path, goal, tolerance: float) -> bool:
-    """Whether the path ends within `tolerance` metres of `goal` (x, y)."""
+def goal_distance(path, goal) -> float | None:
+    """Metres in x-y from the end of the path to `goal` (x, y); None for an empty path."""
     path = check_path(path)
     if len(path) == 0:
-        return False
-    return bool(np.linalg.norm(path[-1, :2] - np.asarray(goal, dtype=float)[:2]) <= tolerance)
+        return None
+    return float(np.linalg.norm(path[-1, :2] - np.asarray(goal, dtype=float)[:2]))
+
+
+def goal_reached(path, goal, tolerance: float) -> bool:
+    """Whether the path ends within `tolerance` metres of `goal` (x, y)."""
+    d = goal_distance(path, goal)
+    return d is not None and d <= tolerance
 
 
 def compare_paths(
@@ -110,6 +116,7 @@ def compare_paths(
     m = evaluate_path(executed, alpha_fn=alpha_fn, clearance_fn=clearance_fn,
                       robot_radius=robot_radius, step=step)
     m["goal_reached"] = goal_reached(executed, goal, goal_tolerance)
+    m["goal_distance_m"] = goal_distance(executed, goal)
     if shortest is not None and len(shortest) > 0:
         s = evaluate_path(shortest, alpha_fn=alpha_fn, clearance_fn=clearance_fn,
                           robot_radius=robot_radius, step=step, prefix="shortest_")

@@ -264,7 +264,7 @@ def path_metrics(r: RunResult, rf, truth: SceneTruth) -> dict:
     return m
 
 
-PATH_METRIC_KEYS = ("goal_reached", "collisions", "min_clearance_m", "path_length_m",
+PATH_METRIC_KEYS = ("goal_reached", "goal_distance_m", "collisions", "min_clearance_m", "path_length_m",
                     "shortest_path_length_m", "safety_avar_mean_m", "shortest_safety_avar_mean_m")
 
 

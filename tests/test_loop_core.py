@@ -386,3 +386,15 @@ def test_shipped_scenarios_keep_every_reference_waypoint():
     for name in shipped_names(SCENARIOS_DIR):
         sc = load_scenario(name)
         np.testing.assert_array_equal(planner_reference(sc), np.asarray(sc.reference_waypoints)[:, :2])
+
+
+def test_goal_distance_is_where_the_true_path_ends_and_decides_goal_reached():
+    from drake_riskview import metrics as M
+
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [3.0, 0.4]])
+    m = M.compare_paths(path, None, goal=(3.0, 0.0), goal_tolerance=0.3, robot_radius=0.25)
+    assert m["goal_distance_m"] == pytest.approx(0.4) and m["goal_reached"] is False
+    m = M.compare_paths(path, None, goal=(3.0, 0.0), goal_tolerance=0.45, robot_radius=0.25)
+    assert m["goal_distance_m"] == pytest.approx(0.4) and m["goal_reached"] is True
+    assert M.goal_distance(np.zeros((0, 2)), (1.0, 1.0)) is None
+    assert M.goal_reached(np.zeros((0, 2)), (1.0, 1.0), 10.0) is False
