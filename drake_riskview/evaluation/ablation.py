@@ -107,6 +107,7 @@ def summarize(records: list[dict], radii=None) -> list[dict]:
                      "n_seeds": len(ok),
                      "n_failed": len(rs) - len(ok), "seeds": [r["seed"] for r in ok],
                      "goal_reached": sum(goal_reached(r) for r in ok),
+                     "goal_reached_true": sum(bool((r.get("metrics") or {}).get("goal_reached")) for r in ok),
                      "metrics": {m: {**interval([p[m] for p in per]), "values": [p[m] for p in per]}
                                  for m in metrics}})
     return rows
@@ -127,8 +128,9 @@ def _preset_rows(rows: list[dict], preset: str) -> list[dict]:
     out = []
     for r in (r for r in rows if r["preset"] == preset):
         failed = f" (+{r['n_failed']} failed)" if r["n_failed"] else ""
+        true = r.get("goal_reached_true", r["goal_reached"])
         row = {"scene": r["scene"], "variant": r["variant"], "seeds": f"{r['n_seeds']}{failed}",
-               "goal": f"{r['goal_reached']}/{r['n_seeds']}"}
+               "goal": f"{r['goal_reached']}/{r['n_seeds']}" + ("" if true == r["goal_reached"] else f" (true {true})")}
         for m, ci in r["metrics"].items():
             row[m] = interval_text(ci)
         out.append(row)

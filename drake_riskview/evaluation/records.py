@@ -61,6 +61,8 @@ def finished(record: dict) -> bool:
 
 
 def goal_reached(record: dict) -> bool:
+    """The loop's own verdict: it stopped at its goal (status goal_reached). Under drifting
+    odometry that is by its estimate; metrics.json's ``goal_reached`` is the true end's."""
     return record.get("status") == RunState.GOAL_REACHED.value
 
 
