@@ -231,6 +231,20 @@ def test_summary_interval_is_the_student_t_closed_form(tmp_path):
     assert short["length_vs_shortest_pct"] is None and short["avar_mean_m"] is not None
 
 
+def test_goals_count_the_loops_verdict_and_the_true_end_apart(tmp_path):
+    """Under drifting odometry the loop may stop at its goal by its estimate while its true end
+    is beyond the tolerance: both counts are kept, and the table shows the true one where they differ."""
+    runs = [_fake_run(j) for j in S.make_jobs(_spec(seeds=[0, 1, 2]), tmp_path)]
+    for r, true in zip(runs, (True, False, False)):
+        r["metrics"] = {**(r.get("metrics") or {}), "goal_reached": true}
+    (row,) = A.summarize(runs)
+    assert (row["goal_reached"], row["goal_reached_true"]) == (3, 1)
+    assert "| 3/3 (true 1) |" in A.markdown_tables([row], title="t", wall_time_s=None)
+    for r in runs:
+        r["metrics"]["goal_reached"] = True
+    assert "| 3/3 |" in A.markdown_tables(A.summarize(runs), title="t", wall_time_s=None)
+
+
 def _cell(variant, seeds, **values):
     metrics = {m: {**ST.interval(values.get(m, [])), "values": list(values.get(m, [None] * len(seeds)))}
                for m in A.metric_table(RADII)}
