@@ -1170,6 +1170,7 @@ class BenchmarkSpec:
     # nominal, ...) both finished: cross-map scoring and the yaw-swapped replays
     # (evaluation/diagnosis.py); needs such a pair among the variants.
     diagnosis: bool = False
+    diagnosis_seeds: int = 0  # how many of `seeds` (the first ones) are diagnosed; 0 = all
 
 
 def validate_spec(spec: BenchmarkSpec, where: str) -> None:

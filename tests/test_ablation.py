@@ -245,6 +245,21 @@ def test_goals_count_the_loops_verdict_and_the_true_end_apart(tmp_path):
     assert "| 3/3 |" in A.markdown_tables(A.summarize(runs), title="t", wall_time_s=None)
 
 
+def test_diagnosis_seeds_diagnoses_the_first_seeds_only(tmp_path):
+    from drake_riskview.evaluation.diagnosis import diagnosis_jobs
+
+    spec = _spec(seeds=[3, 1, 2], variants=["ours", "nominal"], diagnosis=True)
+    jobs = S.make_jobs(spec, tmp_path)
+    runs = [_fake_run(j) for j in jobs]
+    assert [j.seed for j in diagnosis_jobs(jobs, runs, tmp_path)] == [3, 1, 2]
+    assert [j.seed for j in diagnosis_jobs(jobs, runs, tmp_path, spec.seeds[:2])] == [3, 1]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nscenes: [{name: a, scenario: x.yaml}]\nvariants: [ours, nominal]\n"
+                   "diagnosis: true\ndiagnosis_seeds: -1\n")
+    with pytest.raises(ConfigError, match="diagnosis_seeds must be >= 0"):
+        S.load_spec(bad)
+
+
 def _cell(variant, seeds, **values):
     metrics = {m: {**ST.interval(values.get(m, [])), "values": list(values.get(m, [None] * len(seeds)))}
                for m in A.metric_table(RADII)}

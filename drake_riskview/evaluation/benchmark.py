@@ -82,7 +82,7 @@ def run_benchmark(spec: BenchmarkSpec, out_dir, *, seeds: int | None = None, qui
             records = run_cached(jobs, CachedJob(job_fn, out / "cache"), job_fn=job_fn, **sweep)
             diagnosis = None
             if spec.diagnosis and not _interrupted(records):
-                djobs = diagnosis_jobs(jobs, records, out)
+                djobs = diagnosis_jobs(jobs, records, out, spec.seeds[:spec.diagnosis_seeds] or None)
                 status.jobs += len(djobs)
                 diagnosis = run_cached(djobs, CachedJob(diagnose, out / "cache"), job_fn=diagnose, **sweep)
         tables, files = _write_outputs(spec, jobs, records, out, quick=quick, t0=t0, diagnosis=diagnosis)

@@ -116,16 +116,16 @@ class DiagnosisJob(Job):
     baseline_yaml: str = ""
 
 
-def diagnosis_jobs(jobs: list[Job], records: list[dict], out_dir) -> list[DiagnosisJob]:
-    """One `DiagnosisJob` per NBV job whose record and its baseline's (`variants.BASELINE`, the
-    same scene, preset and seed) both finished, pair by pair (`variants.baseline_pairs`), each
-    in the order of `jobs`; each writes into
+def diagnosis_jobs(jobs: list[Job], records: list[dict], out_dir, seeds=None) -> list[DiagnosisJob]:
+    """One `DiagnosisJob` per NBV job (of a seed in `seeds`; None: any) whose record and its
+    baseline's (`variants.BASELINE`, the same scene, preset and seed) both finished, pair by pair
+    (`variants.baseline_pairs`), each in the order of `jobs`; each writes into
     ``<out_dir>/diagnosis/<scene>_<variant>_<preset>_s<seed>``."""
     recs = {(r["scene"], r.get("variant"), r.get("preset"), r["seed"]): r for r in records if finished(r)}
     by_key = {(j.scene, j.variant, j.preset, j.seed): j for j in jobs}
     out = []
     for v, base in baseline_pairs({j.variant for j in jobs}):
-        for j in (j for j in jobs if j.variant == v.value):
+        for j in (j for j in jobs if j.variant == v.value and (seeds is None or j.seed in seeds)):
             key = (j.scene, base.value, j.preset, j.seed)
             nbv, baseline = recs.get((j.scene, v.value, j.preset, j.seed)), recs.get(key)
             if nbv is None or baseline is None:

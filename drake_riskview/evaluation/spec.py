@@ -67,7 +67,11 @@ def load_spec(path=None) -> BenchmarkSpec:
 
 
 def _check_diagnosis(spec: BenchmarkSpec, where: str) -> None:
-    """``diagnosis: true`` needs an NBV variant and its baseline (`variants.BASELINE`) in the spec."""
+    """``diagnosis: true`` needs an NBV variant and its baseline (`variants.BASELINE`) in the spec;
+    ``diagnosis_seeds`` is a count of seeds (0: all)."""
+    if spec.diagnosis_seeds < 0:
+        raise ConfigError(f"benchmark spec {where}: diagnosis_seeds must be >= 0 (0 = every seed), "
+                          f"got {spec.diagnosis_seeds}")
     if spec.diagnosis and not baseline_pairs(spec.variants):
         pairs = ", ".join(f"{v.value} with {b.value}" for v, b in BASELINE.items())
         raise ConfigError(f"benchmark spec {where}: diagnosis: true compares an NBV variant with its baseline "

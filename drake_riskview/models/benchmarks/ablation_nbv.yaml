@@ -11,6 +11,7 @@ variants: [ours, nominal, random, sweep36]
 variant_seeds: {random: 3, sweep36: 3}
 max_wall_time_per_run: 420.0
 diagnosis: true  # cross-map scoring and the two replays of each ours/nominal pair
+diagnosis_seeds: 5  # of the first 5 seeds: the diagnosis explains, the 10 seeds decide
 overrides: "{sensing: {profile: rgbd_realistic}}"
 scenes:
   - {name: default_apartment, scenario: ../scenarios/default_apartment.yaml}

@@ -8,6 +8,7 @@ presets: [default, paper_scaled]
 variants: [ours, nominal]
 max_wall_time_per_run: 420.0
 diagnosis: true  # cross-map scoring and the two replays of each ours/nominal pair
+diagnosis_seeds: 5  # of the first 5 seeds: the diagnosis explains, the 10 seeds decide
 scenes:
   - {name: default_apartment, scenario: ../scenarios/default_apartment.yaml}
   - {name: office, scenario: ../scenarios/office.yaml}
