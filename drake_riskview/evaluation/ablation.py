@@ -128,7 +128,7 @@ def _preset_rows(rows: list[dict], preset: str) -> list[dict]:
     out = []
     for r in (r for r in rows if r["preset"] == preset):
         failed = f" (+{r['n_failed']} failed)" if r["n_failed"] else ""
-        true = r.get("goal_reached_true", r["goal_reached"])
+        true = r["goal_reached_true"]
         row = {"scene": r["scene"], "variant": r["variant"], "seeds": f"{r['n_seeds']}{failed}",
                "goal": f"{r['goal_reached']}/{r['n_seeds']}" + ("" if true == r["goal_reached"] else f" (true {true})")}
         for m, ci in r["metrics"].items():
