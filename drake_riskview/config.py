@@ -361,9 +361,11 @@ class NbvConfig:
     # "paper" = Σ v (H_new + λ) / (H_prior + λ), H = diag(JᵀJ) + λI in candidate and prior alike,
     # λ = fisher_lambda (denominators >= λ; a ratio of 1 where no view informs a parameter).
     eig_form: str = "split"
-    # NbvObjective: "fisher" = the EIG alone; "fisher_coverage" adds the never-observed cells of
-    # the forward mask the view would see, each valued as one newly seeded splat (coverage.py).
-    objective: str = "fisher"
+    # NbvObjective: "fisher" = the EIG alone (the paper's; presets/paper.yaml keeps it);
+    # "fisher_coverage" adds the never-observed cells of the forward mask the view would see, each
+    # valued as one newly seeded splat (coverage.py). The default by the selection sweep's declared
+    # rule (docs/ablation.md, "The selection").
+    objective: str = "fisher_coverage"
     lambda_c: float = 0.0  # λ_c added to each numerator term ("split")
     lambda_p: float = 0.1  # λ_p added to the prior (0.1 AG-SLAM preset, 1e-6 FisherRF preset; "split")
     fisher_lambda: float = 0.01  # λ of H = diag(JᵀJ) + λI ("paper"), in squared pixel-value units
@@ -427,8 +429,9 @@ class LoopConfig:
     max_sim_time: float = 600.0  # seconds of simulated time before giving up
     goal_tolerance: float = 0.3  # metres
     # Extra keyframes while driving between local waypoints, every capture_period (costs mapping
-    # time; the loop always captures at each local waypoint after turning to its NBV yaw).
-    capture_while_driving: bool = False
+    # time; the loop always captures at each local waypoint after turning to its NBV yaw). On by
+    # the selection sweep's rule (docs/ablation.md); off in the paper preset (waypoint captures only).
+    capture_while_driving: bool = True
     # At each local waypoint, after the NBV view, also turn to the forward view (the nominal
     # heading along the path, `base_motion.nominal_view_yaw`) and capture it, unless the NBV view
     # already is it (within yaw_tolerance): the NBV's view plus the one nominal heading takes.

@@ -77,6 +77,32 @@ def test_spec_presets_and_variants_make_one_job_each():
         S.make_jobs(_spec(variants=["nope"]), "/tmp/unused")
 
 
+def _policy(sc):
+    return sc.nbv.objective, sc.loop.capture_while_driving
+
+
+def test_each_spec_runs_the_capture_policy_its_variants_name(tmp_path):
+    """The shipped default (the selection's choice) captures while driving with the coverage
+    term; the paper presets keep the paper's capture; ablation_policies pins the base it chose
+    from, so its `ours` is the paper's capture and each candidate the policy its name says."""
+    def scenarios(name):
+        jobs = S.make_jobs(S.load_spec(S.BENCHMARKS_DIR / f"{name}.yaml"), tmp_path / name)
+        return {(j.preset, j.variant): S.job_scenario(j) for j in jobs if j.seed == 0}
+
+    nbv = scenarios("ablation_nbv")
+    assert _policy(nbv[("default", "ours")]) == ("fisher_coverage", True)
+    assert _policy(nbv[("default", "nominal")]) == ("fisher_coverage", True)
+    for preset in ("paper", "paper_scaled"):
+        assert _policy(nbv[(preset, "ours")]) == ("fisher", False)
+    pol = scenarios("ablation_policies")
+    assert _policy(pol[("default", "ours")]) == ("fisher", False)
+    assert _policy(pol[("default", "ours_drive")]) == ("fisher", True)
+    assert _policy(pol[("default", "ours_coverage")]) == ("fisher_coverage", False)
+    assert _policy(pol[("default", "ours_coverage_drive")]) == ("fisher_coverage", True)
+    assert _policy(pol[("default", "nominal")]) == ("fisher", False)
+    assert pol[("default", "ours_forward")].loop.capture_forward
+
+
 def test_variant_seeds_run_fewer_seeds_for_the_variants_they_name():
     jobs = S.make_jobs(_spec(seeds=[0, 1, 2], variants=["ours", "random"], variant_seeds={"random": 1}),
                        "/tmp/unused")

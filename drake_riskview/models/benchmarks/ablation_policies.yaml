@@ -9,7 +9,11 @@ presets: [default]
 variants: [ours, ours_forward, ours_drive, ours_coverage, ours_coverage_forward,
            ours_coverage_drive, nominal, nominal_drive]
 max_wall_time_per_run: 420.0
-overrides: "{sensing: {profile: rgbd_realistic}}"
+# The defaults before this sweep chose (the EIG alone, one keyframe per local waypoint), pinned so
+# that each candidate is the policy its name says.
+overrides: >-
+  {sensing: {profile: rgbd_realistic}, nbv: {objective: fisher},
+   loop: {capture_while_driving: false}}
 scenes:
   - {name: default_apartment, scenario: ../scenarios/default_apartment.yaml}
   - {name: office, scenario: ../scenarios/office.yaml}
