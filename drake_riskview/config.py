@@ -363,8 +363,8 @@ class NbvConfig:
     eig_form: str = "split"
     # NbvObjective: "fisher" = the EIG alone (the paper's; presets/paper.yaml keeps it);
     # "fisher_coverage" adds the never-observed cells of the forward mask the view would see, each
-    # valued as one newly seeded splat (coverage.py). The default by the selection sweep's declared
-    # rule (docs/ablation.md, "The selection").
+    # valued as one newly seeded splat (coverage.py). The default since the selection sweep
+    # (docs/ablation.md, "The selection").
     objective: str = "fisher_coverage"
     lambda_c: float = 0.0  # λ_c added to each numerator term ("split")
     lambda_p: float = 0.1  # λ_p added to the prior (0.1 AG-SLAM preset, 1e-6 FisherRF preset; "split")
@@ -429,9 +429,9 @@ class LoopConfig:
     max_sim_time: float = 600.0  # seconds of simulated time before giving up
     goal_tolerance: float = 0.3  # metres
     # Extra keyframes while driving between local waypoints, every capture_period (costs mapping
-    # time; the loop always captures at each local waypoint after turning to its NBV yaw). On by
-    # the selection sweep's rule (docs/ablation.md); off in the paper preset (waypoint captures only).
-    capture_while_driving: bool = True
+    # time; the loop always captures at each local waypoint after turning to its NBV yaw). Off:
+    # they take house_large below real time (docs/ablation.md, "The selection").
+    capture_while_driving: bool = False
     # At each local waypoint, after the NBV view, also turn to the forward view (the nominal
     # heading along the path, `base_motion.nominal_view_yaw`) and capture it, unless the NBV view
     # already is it (within yaw_tolerance): the NBV's view plus the one nominal heading takes.

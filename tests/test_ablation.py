@@ -82,16 +82,16 @@ def _policy(sc):
 
 
 def test_each_spec_runs_the_capture_policy_its_variants_name(tmp_path):
-    """The shipped default (the selection's choice) captures while driving with the coverage
-    term; the paper presets keep the paper's capture; ablation_policies pins the base it chose
-    from, so its `ours` is the paper's capture and each candidate the policy its name says."""
+    """The shipped default has the coverage term and one keyframe per waypoint; the paper
+    presets keep the EIG alone; ablation_policies pins the base it chose from, so its `ours` is
+    the paper's capture and objective and each candidate the policy its name says."""
     def scenarios(name):
         jobs = S.make_jobs(S.load_spec(S.BENCHMARKS_DIR / f"{name}.yaml"), tmp_path / name)
         return {(j.preset, j.variant): S.job_scenario(j) for j in jobs if j.seed == 0}
 
     nbv = scenarios("ablation_nbv")
-    assert _policy(nbv[("default", "ours")]) == ("fisher_coverage", True)
-    assert _policy(nbv[("default", "nominal")]) == ("fisher_coverage", True)
+    assert _policy(nbv[("default", "ours")]) == ("fisher_coverage", False)
+    assert _policy(nbv[("default", "nominal")]) == ("fisher_coverage", False)
     for preset in ("paper", "paper_scaled"):
         assert _policy(nbv[(preset, "ours")]) == ("fisher", False)
     pol = scenarios("ablation_policies")

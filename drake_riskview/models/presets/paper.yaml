@@ -10,8 +10,6 @@ planning:
   mask_beta1: 0.2  # metres: r_mask = β₁ exp(−β₂ α)
   mask_beta2: 1.1  # 1 / metres
   mask_shape: ball  # B(z_k, r_mask(z_k)) around each local waypoint at the camera's height
-loop:
-  capture_while_driving: false  # one keyframe per local waypoint, at its NBV yaw (Algorithm 1)
 nbv:
   objective: fisher  # the EIG alone, no coverage term
   param_set: full  # all splat parameters: means, log-scales, opacity, colour
