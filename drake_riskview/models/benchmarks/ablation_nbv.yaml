@@ -1,6 +1,6 @@
 # The result sweep of the NBV (docs/ablation.md, "Declared before the NBV selection sweep" and
-# "Declared before the realistic-sensing sweep"): the shipped NBV (ours, the default chosen by
-# the selection sweep) against nominal heading under realistic sensing, 10 seeds each, in the
+# "Declared before the realistic-sensing sweep"): the shipped NBV (ours, the default since the
+# selection sweep, "The selection") against nominal heading under realistic sensing, 10 seeds each, in the
 # seven scenes of the ablation and open_yard, under the three presets; random yaw and the
 # 36-bin sweep with 3 seeds.
 name: ablation_nbv
