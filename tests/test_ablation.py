@@ -15,6 +15,7 @@ from drake_riskview.evaluation import claims as C
 from drake_riskview.evaluation import evaluate as E
 from drake_riskview.evaluation import cache as K
 from drake_riskview.evaluation import spec as S
+from drake_riskview.evaluation import payoff as PAY
 from drake_riskview.evaluation import selection as SEL
 from drake_riskview.evaluation import stats as ST
 from drake_riskview.evaluation import variants as V
@@ -376,6 +377,49 @@ def test_the_declared_rule_picks_the_best_eligible_candidate():
     assert "**Chosen: `ours_forward`.**" in SEL.selection_markdown(cells)
     # Nothing eligible: the default stays ours.
     assert SEL.choose([{**r, "eligible": False} for r in rows.values()]) == "ours"
+
+
+def _payoff_cells(helped, hurt=(), scenes=("s1", "s2", "s3", "s4", "s5", "s6", "s7", "open_yard"),
+                  ours_wall=11.0, ours_goals=3):
+    """ours and nominal in `scenes`: surface missed 0.2 lower (`helped`), 0.2 higher (`hurt`) or
+    equal within noise; nominal's wall time 10 s per seed, 3 goals per cell."""
+    seeds = [0, 1, 2]
+    noise = [0.01, -0.01, 0.005]
+    cells = []
+    for sc in scenes:
+        shift = -0.2 if sc in helped else 0.2 if sc in hurt else 0.0
+        base = [0.5, 0.52, 0.51]
+        mine = [b + shift + n for b, n in zip(base, noise)]
+        cells.append({**_cell_at(sc, "nominal", seeds, gt_surface_missed_frac=base, wall_time_s=[10.0] * 3),
+                      "goal_reached": 3, "sensing": "rgbd_realistic"})
+        cells.append({**_cell_at(sc, "ours", seeds, gt_surface_missed_frac=mine, wall_time_s=[ours_wall] * 3),
+                      "goal_reached": ours_goals, "sensing": "rgbd_realistic"})
+    return cells
+
+
+def test_the_declared_result_rule_says_whether_the_nbv_pays():
+    (row,) = PAY.payoff_rows(_payoff_cells(helped=("s1", "s2", "s3", "s4")))
+    assert row["held"] == ["s1", "s2", "s3", "s4"] and row["counted"] == [f"s{i}" for i in range(1, 8)]
+    assert row["wall_ratio"] == pytest.approx(1.1) and row["verdict"] == "pays"
+    # open_yard is reported beside the seven, not counted in the four
+    (row,) = PAY.payoff_rows(_payoff_cells(helped=("s1", "s2", "s3", "open_yard")))
+    assert row["beside_held"] == ["open_yard"] and row["verdict"].startswith("does not pay: a primary endpoint holds in 3")
+    # each unmet condition is named
+    (row,) = PAY.payoff_rows(_payoff_cells(helped=("s1", "s2", "s3", "s4"), hurt=("s5",), ours_wall=13.0, ours_goals=2))
+    assert "reversed in s5" in row["verdict"] and "goals 14 < 21" in row["verdict"]
+    assert "wall time 1.30x > 1.25x" in row["verdict"]
+    # a pilot of two scenes cannot meet a rule declared over seven
+    (row,) = PAY.payoff_rows(_payoff_cells(helped=("s1", "s2"), scenes=("s1", "s2")))
+    assert row["verdict"] == "cannot decide: primary endpoints measured in 2 of the 7 scenes"
+    # records without the ruler's endpoints decide nothing either
+    cells = _payoff_cells(helped=())
+    for c in cells:
+        c["metrics"]["gt_surface_missed_frac"] = {**ST.interval([]), "values": [None] * 3}
+    (row,) = PAY.payoff_rows(cells)
+    assert row["verdict"] == "cannot decide: primary endpoints measured in 0 of the 7 scenes"
+    md = PAY.payoff_markdown(_payoff_cells(helped=("s1", "s2", "s3", "s4")))
+    assert "## Does the NBV pay?" in md and "| default | rgbd_realistic | 4 of 7: s1, s2, s3, s4 |" in md
+    assert PAY.payoff_markdown([c for c in _payoff_cells(helped=()) if c["variant"] == "ours"]) == ""
 
 
 def test_holm_against_a_worked_example_and_a_family_of_cells():

@@ -25,6 +25,7 @@ from drake_riskview.evaluation.cache import CachedJob
 from drake_riskview.evaluation.claims import claims_markdown
 from drake_riskview.evaluation.diagnosis import diagnose, diagnosis_jobs, diagnosis_markdown, summarize_diagnosis
 from drake_riskview.evaluation.records import run_failed
+from drake_riskview.evaluation.payoff import payoff_markdown
 from drake_riskview.evaluation.selection import selection_markdown
 from drake_riskview.evaluation.spec import make_jobs
 from drake_riskview.evaluation.stats import CI_LEVEL
@@ -143,11 +144,12 @@ def write_ablation(records: list[dict], out_dir, *, title: str, wall_time_s: flo
 def write_summary(rows: list[dict], out_dir: Path, *, title: str, wall_time_s: float | None,
                   diagnosis: list[dict] | None = None) -> None:
     """ablation.json, ablation_tables.md and claims.md (the claims, then the declared choice of
-    the shipped NBV when the summary holds its candidates) of the summary `rows` (atomic); with
+    the shipped NBV when the summary holds its candidates, and whether it pays when it holds
+    ours and nominal: `payoff.payoff_markdown`) of the summary `rows` (atomic); with
     `diagnosis` records also their summary (ablation.json's "diagnosis": cells and records,
     `diagnosis.summarize_diagnosis`) and tables (claims.md's last section)."""
     doc = {"title": title, "wall_time_s": wall_time_s, "ci_level": CI_LEVEL, "cells": rows}
-    claims = claims_markdown(rows, title=title) + selection_markdown(rows)
+    claims = claims_markdown(rows, title=title) + selection_markdown(rows) + payoff_markdown(rows)
     if diagnosis is not None:
         cells = summarize_diagnosis(diagnosis)
         doc["diagnosis"] = {"cells": cells, "records": diagnosis}

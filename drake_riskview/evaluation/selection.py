@@ -21,7 +21,7 @@ from drake_riskview.evaluation.variants import Variant, baseline_pairs
 MAX_WALL_RATIO = 1.25  # the most wall time a candidate may cost over its baseline
 
 
-def _wall_and_goals(cells: list[dict], v: Variant, b: Variant) -> tuple[float | None, int, int]:
+def wall_and_goals(cells: list[dict], v: Variant, b: Variant) -> tuple[float | None, int, int]:
     """(v's summed wall time / b's over the seeds both ran, v's goals, b's goals)."""
     by = {(c["scene"], c["variant"]): c for c in cells}
     wall_v = wall_b = 0.0
@@ -39,7 +39,7 @@ def _wall_and_goals(cells: list[dict], v: Variant, b: Variant) -> tuple[float | 
     return (wall_v / wall_b if wall_b > 0 else None), goals_v, goals_b
 
 
-def _scenes_with(rows: list[dict], v: Variant, b: Variant, verdict: Verdict) -> set[str]:
+def scenes_with(rows: list[dict], v: Variant, b: Variant, verdict: Verdict) -> set[str]:
     """Scenes where a primary endpoint of v against b has `verdict`."""
     return {r["scene"] for r in rows if r["primary"] and r["subject"] == v.value
             and r["versus"] == b.value and r["verdict"] == verdict.value}
@@ -52,8 +52,8 @@ def candidates(cells: list[dict], preset: str = "default") -> list[dict]:
     rows = claim_rows(cells)
     out = []
     for v, b in baseline_pairs(c["variant"] for c in cells):
-        ratio, gv, gb = _wall_and_goals(cells, v, b)
-        held, rev = _scenes_with(rows, v, b, Verdict.HOLDS), _scenes_with(rows, v, b, Verdict.REVERSED)
+        ratio, gv, gb = wall_and_goals(cells, v, b)
+        held, rev = scenes_with(rows, v, b, Verdict.HOLDS), scenes_with(rows, v, b, Verdict.REVERSED)
         eligible = ratio is not None and ratio <= MAX_WALL_RATIO and gv >= gb
         out.append({"variant": v.value, "baseline": b.value, "wall_ratio": ratio, "goals": gv,
                     "baseline_goals": gb, "held": sorted(held), "reversed": sorted(rev),

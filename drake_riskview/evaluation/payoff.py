@@ -1,0 +1,87 @@
+"""Whether the shipped NBV pays, by the rule declared before the result sweep
+(docs/ablation.md, "Declared before the realistic-sensing sweep" and "Declared before the NBV
+selection sweep"), applied to a summary.
+
+Per preset, `ours` against `nominal` on the claims.md verdicts (Holm over each claim's cells):
+- counted scenes are the summary's scenes but those reported beside them (`BESIDE`: open_yard),
+  and the rule reads only them;
+- it pays when a primary endpoint holds in at least `MIN_SCENES_HELD` counted scenes, no
+  counted scene has a primary endpoint reversed, ours stops at the goal at least as often as
+  nominal, and its wall time is at most `selection.MAX_WALL_RATIO` × nominal's;
+- with primary endpoints measured (two seeds or more) in fewer than `SCENES_DECLARED` counted
+  scenes (a pilot; records from before the ruler) the rule cannot be met, and the verdict says so.
+Every preset is judged; the rule was declared for `rgbd_realistic` sensing, and the table
+names the sensing of its cells.
+"""
+
+from __future__ import annotations
+
+from drake_riskview.evaluation.claims import Verdict, claim_rows
+from drake_riskview.evaluation.selection import MAX_WALL_RATIO, scenes_with, wall_and_goals
+from drake_riskview.evaluation.tables import markdown_table
+from drake_riskview.evaluation.variants import Variant
+
+MIN_SCENES_HELD = 4  # counted scenes where a primary endpoint must hold
+SCENES_DECLARED = 7  # the counted scenes the rule was declared over
+BESIDE = ("open_yard",)  # scenes reported beside the counted ones, not counted
+
+
+def payoff_rows(cells: list[dict]) -> list[dict]:
+    """One row per preset whose cells hold both `ours` and `nominal`: the counted scenes, the
+    scenes held / reversed (counted, and beside), goals, wall ratio, and the verdict."""
+    rows = claim_rows(cells)  # Holm over each claim's cells in every preset, as claims.md
+    ours, nominal = Variant.OURS, Variant.NOMINAL
+    out = []
+    for preset in dict.fromkeys(c["preset"] for c in cells):
+        mine = [c for c in cells if c["preset"] == preset]
+        have = {c["variant"] for c in mine}
+        if ours.value not in have or nominal.value not in have:
+            continue
+        pr = [r for r in rows if r["preset"] == preset]
+        held, rev = scenes_with(pr, ours, nominal, Verdict.HOLDS), scenes_with(pr, ours, nominal, Verdict.REVERSED)
+        counted = sorted({c["scene"] for c in mine} - set(BESIDE))
+        measured = {r["scene"] for r in pr if r["primary"] and r["subject"] == ours.value
+                    and r["versus"] == nominal.value and r["n"] >= 2} & set(counted)
+        ratio, goals, base_goals = wall_and_goals([c for c in mine if c["scene"] in counted], ours, nominal)
+        out.append({
+            "preset": preset, "sensing": ", ".join(sorted({c.get("sensing", "ideal") for c in mine})),
+            "counted": counted, "measured": sorted(measured), "held": sorted(held - set(BESIDE)), "reversed": sorted(rev - set(BESIDE)),
+            "beside_held": sorted(held & set(BESIDE)), "beside_reversed": sorted(rev & set(BESIDE)),
+            "goals": goals, "baseline_goals": base_goals, "wall_ratio": ratio})
+        out[-1]["verdict"] = _verdict(out[-1])
+    return out
+
+
+def _verdict(row: dict) -> str:
+    """"pays", "does not pay" (naming each unmet condition) or "cannot decide"."""
+    if len(row["measured"]) < SCENES_DECLARED:
+        return (f"cannot decide: primary endpoints measured in {len(row['measured'])} of the "
+                f"{SCENES_DECLARED} scenes")
+    unmet = []
+    if len(row["held"]) < MIN_SCENES_HELD:
+        unmet.append(f"a primary endpoint holds in {len(row['held'])} scenes (needs {MIN_SCENES_HELD})")
+    if row["reversed"]:
+        unmet.append(f"reversed in {', '.join(row['reversed'])}")
+    if row["goals"] < row["baseline_goals"]:
+        unmet.append(f"goals {row['goals']} < {row['baseline_goals']}")
+    if row["wall_ratio"] is None or row["wall_ratio"] > MAX_WALL_RATIO:
+        unmet.append("wall time n/a" if row["wall_ratio"] is None
+                     else f"wall time {row['wall_ratio']:.2f}x > {MAX_WALL_RATIO}x")
+    return "pays" if not unmet else "does not pay: " + "; ".join(unmet)
+
+
+def payoff_markdown(cells: list[dict]) -> str:
+    """The rule's table per preset, or "" when no preset holds both ours and nominal."""
+    rows = payoff_rows(cells)
+    if not rows:
+        return ""
+    table = [{"preset": r["preset"], "sensing": r["sensing"],
+              "scenes held": f"{len(r['held'])} of {len(r['counted'])}: {', '.join(r['held']) or 'none'}",
+              "scenes reversed": ", ".join(r["reversed"]) or "none",
+              "beside (held / reversed)": f"{', '.join(r['beside_held']) or 'none'} / "
+                                          f"{', '.join(r['beside_reversed']) or 'none'}",
+              "goals (stopped)": f"{r['goals']} vs {r['baseline_goals']}",
+              "wall time vs nominal": "n/a" if r["wall_ratio"] is None else f"{r['wall_ratio']:.2f}x",
+              "verdict": r["verdict"]} for r in rows]
+    return "\n".join(["## Does the NBV pay? The declared rule\n", __doc__.split("\n\n", 1)[1].strip(),
+                      "", markdown_table(table), ""])
