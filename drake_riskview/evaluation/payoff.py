@@ -16,7 +16,8 @@ names the sensing of its cells.
 
 from __future__ import annotations
 
-from drake_riskview.evaluation.claims import Verdict, claim_rows
+from drake_riskview.evaluation.ablation import interval_text
+from drake_riskview.evaluation.claims import PRIMARY, Verdict, claim_rows
 from drake_riskview.evaluation.selection import MAX_WALL_RATIO, scenes_with, wall_and_goals
 from drake_riskview.evaluation.tables import markdown_table
 from drake_riskview.evaluation.variants import Variant
@@ -70,8 +71,24 @@ def _verdict(row: dict) -> str:
     return "pays" if not unmet else "does not pay: " + "; ".join(unmet)
 
 
+def primary_table(cells: list[dict]) -> list[dict]:
+    """The primary endpoints at a glance: one row per (preset, scene) of ours against nominal,
+    each endpoint as "mean [95 % CI] verdict" (ours − nominal, the claims.md rows)."""
+    by = {(r["preset"], r["scene"], r["metric"]): r for r in claim_rows(cells)
+          if r["primary"] and r["subject"] == Variant.OURS.value and r["versus"] == Variant.NOMINAL.value}
+    out = []
+    for preset, scene in dict.fromkeys((k[0], k[1]) for k in by):
+        row = {"preset": preset, "scene": scene + (" (beside)" if scene in BESIDE else "")}
+        for name, _, metric in PRIMARY:
+            r = by.get((preset, scene, metric))
+            row[name] = "n/a" if r is None else f"{interval_text(r, signed=True)} {r['verdict']}"
+        out.append(row)
+    return out
+
+
 def payoff_markdown(cells: list[dict]) -> str:
-    """The rule's table per preset, or "" when no preset holds both ours and nominal."""
+    """The rule's table per preset and the primary endpoints at a glance, or "" when no preset
+    holds both ours and nominal."""
     rows = payoff_rows(cells)
     if not rows:
         return ""
@@ -84,4 +101,6 @@ def payoff_markdown(cells: list[dict]) -> str:
               "wall time vs nominal": "n/a" if r["wall_ratio"] is None else f"{r['wall_ratio']:.2f}x",
               "verdict": r["verdict"]} for r in rows]
     return "\n".join(["## Does the NBV pay? The declared rule\n", __doc__.split("\n\n", 1)[1].strip(),
-                      "", markdown_table(table), ""])
+                      "", markdown_table(table), "",
+                      "The primary endpoints at a glance (ours − nominal, lower is better):", "",
+                      markdown_table(primary_table(cells)), ""])
