@@ -420,7 +420,7 @@ def test_the_declared_result_rule_says_whether_the_nbv_pays():
     md = PAY.payoff_markdown(_payoff_cells(helped=("s1", "s2", "s3", "s4")))
     assert "## Does the NBV pay?" in md and "| default | rgbd_realistic | 4 of 7: s1, s2, s3, s4 |" in md
     assert PAY.payoff_markdown([c for c in _payoff_cells(helped=()) if c["variant"] == "ours"]) == ""
-    glance = {r["scene"]: r for r in PAY.primary_table(_payoff_cells(helped=("s1",)))}
+    glance = {r["scene"]: r for r in PAY.primary_table(C.claim_rows(_payoff_cells(helped=("s1",))))}
     assert glance["s1"]["surface missed near the path"].endswith(" holds")
     assert glance["s1"]["surface missed near the path"].startswith("-0.198 [")
     assert glance["s2"]["surface missed near the path"].endswith(" not shown")

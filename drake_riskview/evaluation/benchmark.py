@@ -24,8 +24,8 @@ from drake_riskview.evaluation.ablation import eig_gains_by_scene, markdown_tabl
 from drake_riskview.evaluation.cache import CachedJob
 from drake_riskview.evaluation.claims import claims_markdown
 from drake_riskview.evaluation.diagnosis import diagnose, diagnosis_jobs, diagnosis_markdown, summarize_diagnosis
-from drake_riskview.evaluation.records import run_failed
 from drake_riskview.evaluation.payoff import payoff_markdown
+from drake_riskview.evaluation.records import run_failed
 from drake_riskview.evaluation.selection import selection_markdown
 from drake_riskview.evaluation.spec import make_jobs
 from drake_riskview.evaluation.stats import CI_LEVEL

@@ -135,8 +135,8 @@ def _family(claim: Claim, cells: list[dict]) -> list[dict]:
     p_holm = holm([t["p_value"] for t in tests])
     rows = []
     for (scene, preset), t, ph in zip(keys, tests, p_holm):
-        row = {"claim": claim.name, "scene": scene, "preset": preset, "quantity": claim.label, "metric": claim.metric,
-               "primary": claim.primary, "subject": claim.subject.value,
+        row = {"claim": claim.name, "scene": scene, "preset": preset, "quantity": claim.label,
+               "metric": claim.metric, "primary": claim.primary, "subject": claim.subject.value,
                "versus": None if claim.versus is None else claim.versus.value,
                "sensing": ours[(scene, preset)].get("sensing"), **t, "p_holm": ph}
         rows.append({**row, "verdict": verdict(row, claim.direction).value})

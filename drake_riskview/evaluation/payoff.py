@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from drake_riskview.evaluation.ablation import interval_text
 from drake_riskview.evaluation.claims import PRIMARY, Verdict, claim_rows
-from drake_riskview.evaluation.selection import MAX_WALL_RATIO, scenes_with, wall_and_goals
+from drake_riskview.evaluation.selection import MAX_WALL_RATIO, primary_rows, scenes_with, wall_and_goals
 from drake_riskview.evaluation.tables import markdown_table
 from drake_riskview.evaluation.variants import Variant
 
@@ -30,26 +30,31 @@ BESIDE = ("open_yard",)  # scenes reported beside the counted ones, not counted
 def payoff_rows(cells: list[dict]) -> list[dict]:
     """One row per preset whose cells hold both `ours` and `nominal`: the counted scenes, the
     scenes held / reversed (counted, and beside), goals, wall ratio, and the verdict."""
-    rows = claim_rows(cells)  # Holm over each claim's cells in every preset, as claims.md
+    return _payoff_rows(cells, claim_rows(cells))
+
+
+def _payoff_rows(cells: list[dict], claims: list[dict]) -> list[dict]:
+    """`payoff_rows` on the summary's claim rows (Holm over each claim's cells in every preset,
+    as claims.md)."""
     ours, nominal = Variant.OURS, Variant.NOMINAL
+    beside = set(BESIDE)
     out = []
     for preset in dict.fromkeys(c["preset"] for c in cells):
         mine = [c for c in cells if c["preset"] == preset]
         have = {c["variant"] for c in mine}
         if ours.value not in have or nominal.value not in have:
             continue
-        pr = [r for r in rows if r["preset"] == preset]
+        pr = [r for r in claims if r["preset"] == preset]
         held, rev = scenes_with(pr, ours, nominal, Verdict.HOLDS), scenes_with(pr, ours, nominal, Verdict.REVERSED)
-        counted = sorted({c["scene"] for c in mine} - set(BESIDE))
-        measured = {r["scene"] for r in pr if r["primary"] and r["subject"] == ours.value
-                    and r["versus"] == nominal.value and r["n"] >= 2} & set(counted)
+        counted = sorted({c["scene"] for c in mine} - beside)
+        measured = {r["scene"] for r in primary_rows(pr, ours, nominal) if r["n"] >= 2} & set(counted)
         ratio, goals, base_goals = wall_and_goals([c for c in mine if c["scene"] in counted], ours, nominal)
-        out.append({
-            "preset": preset, "sensing": ", ".join(sorted({c.get("sensing", "ideal") for c in mine})),
-            "counted": counted, "measured": sorted(measured), "held": sorted(held - set(BESIDE)), "reversed": sorted(rev - set(BESIDE)),
-            "beside_held": sorted(held & set(BESIDE)), "beside_reversed": sorted(rev & set(BESIDE)),
-            "goals": goals, "baseline_goals": base_goals, "wall_ratio": ratio})
-        out[-1]["verdict"] = _verdict(out[-1])
+        row = {"preset": preset, "sensing": ", ".join(sorted({c["sensing"] for c in mine})),
+               "counted": counted, "measured": sorted(measured),
+               "held": sorted(held - beside), "reversed": sorted(rev - beside),
+               "beside_held": sorted(held & beside), "beside_reversed": sorted(rev & beside),
+               "goals": goals, "baseline_goals": base_goals, "wall_ratio": ratio}
+        out.append({**row, "verdict": _verdict(row)})
     return out
 
 
@@ -71,11 +76,11 @@ def _verdict(row: dict) -> str:
     return "pays" if not unmet else "does not pay: " + "; ".join(unmet)
 
 
-def primary_table(cells: list[dict]) -> list[dict]:
+def primary_table(claims: list[dict]) -> list[dict]:
     """The primary endpoints at a glance: one row per (preset, scene) of ours against nominal,
-    each endpoint as "mean [95 % CI] verdict" (ours − nominal, the claims.md rows)."""
-    by = {(r["preset"], r["scene"], r["metric"]): r for r in claim_rows(cells)
-          if r["primary"] and r["subject"] == Variant.OURS.value and r["versus"] == Variant.NOMINAL.value}
+    each endpoint as "mean [95 % CI] verdict" (ours − nominal) from the summary's claim rows."""
+    by = {(r["preset"], r["scene"], r["metric"]): r
+          for r in primary_rows(claims, Variant.OURS, Variant.NOMINAL)}
     out = []
     for preset, scene in dict.fromkeys((k[0], k[1]) for k in by):
         row = {"preset": preset, "scene": scene + (" (beside)" if scene in BESIDE else "")}
@@ -89,7 +94,8 @@ def primary_table(cells: list[dict]) -> list[dict]:
 def payoff_markdown(cells: list[dict]) -> str:
     """The rule's table per preset and the primary endpoints at a glance, or "" when no preset
     holds both ours and nominal."""
-    rows = payoff_rows(cells)
+    claims = claim_rows(cells)
+    rows = _payoff_rows(cells, claims)
     if not rows:
         return ""
     table = [{"preset": r["preset"], "sensing": r["sensing"],
@@ -103,4 +109,4 @@ def payoff_markdown(cells: list[dict]) -> str:
     return "\n".join(["## Does the NBV pay? The declared rule\n", __doc__.split("\n\n", 1)[1].strip(),
                       "", markdown_table(table), "",
                       "The primary endpoints at a glance (ours − nominal, lower is better):", "",
-                      markdown_table(primary_table(cells)), ""])
+                      markdown_table(primary_table(claims)), ""])

@@ -39,10 +39,14 @@ def wall_and_goals(cells: list[dict], v: Variant, b: Variant) -> tuple[float | N
     return (wall_v / wall_b if wall_b > 0 else None), goals_v, goals_b
 
 
+def primary_rows(rows: list[dict], v: Variant, b: Variant) -> list[dict]:
+    """The claim rows of the primary endpoints of v against b."""
+    return [r for r in rows if r["primary"] and r["subject"] == v.value and r["versus"] == b.value]
+
+
 def scenes_with(rows: list[dict], v: Variant, b: Variant, verdict: Verdict) -> set[str]:
     """Scenes where a primary endpoint of v against b has `verdict`."""
-    return {r["scene"] for r in rows if r["primary"] and r["subject"] == v.value
-            and r["versus"] == b.value and r["verdict"] == verdict.value}
+    return {r["scene"] for r in primary_rows(rows, v, b) if r["verdict"] == verdict.value}
 
 
 def candidates(cells: list[dict], preset: str = "default") -> list[dict]:
