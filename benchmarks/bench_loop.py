@@ -1,12 +1,14 @@
 """Closed-loop runs (Algorithm 1, `run.run_scenario`) of the default apartment, house_large and
 open_yard with the shipped defaults: the real-time factor (simulated time / wall time of the
 simulation itself: set-up, ground truth and the report excluded), every risk update's wall time
-(median and max over the default apartment's and house_large's runs), per-stage means (mapping
-and observed space per keyframe, NBV per view, risk field, planning), the run's outcome (goal,
+(median and max over the default apartment's and house_large's runs), per-stage means and
+slowest calls (mapping and observed space per keyframe, NBV per view, risk field, planning;
+``stage_<stage>_mean_s``, ``stage_<stage>_max_s``), the run's outcome (goal,
 collisions, path length, AV@R safety, EIG gain) and the machine's load average. ``--quick``: the
 tiny room at test-speed settings instead. `default_160x120` is the default apartment with a
 160 × 120 camera (the shipped scenarios use 128 × 96): its per-stage means are the ones the stage
-targets name. It and open_yard report their risk updates in their own entries only.
+targets name. `mesh_room` (160 × 120 in its file) is the scene whose NBV views cost most on
+the NBV benchmark. These three report their risk updates in their own entries only.
 
 ``--only NAME`` (repeatable) runs those scenarios and merges their entries into the --out file's
 existing ones, so one scenario can be re-measured without re-running the others; the risk-update
@@ -43,7 +45,7 @@ KEYS = ("status", "reason", "goal_reached", "collisions", "min_clearance_m", "pa
 # key: (scenario file, camera (width, height) or None for the file's own)
 SCENARIOS = {"default": ("default_apartment.yaml", None), "large": ("house_large.yaml", None),
              "default_160x120": ("default_apartment.yaml", (160, 120)),
-             "open_yard": ("open_yard.yaml", None)}
+             "open_yard": ("open_yard.yaml", None), "mesh_room": ("mesh_room.yaml", None)}
 SHIPPED = ("default", "large")  # the runs the risk-update median and max are taken over
 
 
@@ -77,6 +79,7 @@ def run_one(scenario, run_dir: Path) -> tuple[dict, list[float]]:
     for stage, t in timings.items():
         res[f"stage_{stage}_mean_s"] = t["mean_s"]
         res[f"stage_{stage}_calls"] = t["calls"]
+        res[f"stage_{stage}_max_s"] = t["max_s"]
     return res, risk_s
 
 

@@ -71,19 +71,22 @@ class CaptureKind(str, enum.Enum):
 
 @dataclass
 class StageTimer:
-    """Wall-clock seconds and call counts per stage (mapping, risk, planning, nbv...)."""
+    """Wall-clock seconds, call counts and the slowest call per stage (mapping, risk, planning,
+    nbv...): the mean says what a stage costs, the maximum what a real-time budget must allow."""
 
     seconds: dict = field(default_factory=dict)
     calls: dict = field(default_factory=dict)
+    slowest: dict = field(default_factory=dict)
 
     def add(self, stage: str, seconds: float) -> None:
         self.seconds[stage] = self.seconds.get(stage, 0.0) + float(seconds)
         self.calls[stage] = self.calls.get(stage, 0) + 1
+        self.slowest[stage] = max(self.slowest.get(stage, 0.0), float(seconds))
 
     def as_dict(self) -> dict:
         return {
             k: {"total_s": round(v, 4), "calls": self.calls[k],
-                "mean_s": round(v / max(1, self.calls[k]), 4)}
+                "mean_s": round(v / max(1, self.calls[k]), 4), "max_s": round(self.slowest[k], 4)}
             for k, v in sorted(self.seconds.items())
         }
 

@@ -67,6 +67,9 @@ def test_closed_loop_reaches_goal_safely(tmp_path):
                 "shortest_path_length_m", "safety_avar_mean_m", "shortest_safety_avar_mean_m",
                 "wall_time_s", "timings"):
         assert key in saved, key
+    for stage, t in saved["timings"].items():  # each stage's slowest call bounds its mean
+        assert t["mean_s"] <= t["max_s"] + 1e-4 and t["max_s"] <= t["total_s"] + 1e-4, stage
+    assert saved["timings"]["nbv"]["calls"] == m["nbv_views"]
     path = np.load(tmp_path / "executed_path.npy")
     assert np.linalg.norm(path[-1, 1:3] - np.asarray(CUTS_CLOSE[-1])) <= sc.loop.goal_tolerance
 

@@ -39,6 +39,7 @@ from drake_riskview.protocol import (
     Progress,
     RiskRegion,
     RiskSnapshot,
+    StageTimer,
     SupervisorPhase,
     capture_due,
     risk_covers,
@@ -69,6 +70,14 @@ def _step(s, plan_fn, pose, risk, progress, loop=None, planning=None):
     return supervisor_step(s, time_s=0.0, reference=REFERENCE, pose=np.asarray(pose, float),
                            risk=risk, progress=progress, plan_fn=plan_fn,
                            loop=loop or LoopConfig(seed_views=4), planning=planning or PlanningConfig())
+
+
+def test_stage_timer_keeps_each_stages_total_calls_mean_and_slowest_call():
+    t = StageTimer()
+    for stage, seconds in (("nbv", 0.2), ("mapping", 0.5), ("nbv", 0.6), ("nbv", 0.1)):
+        t.add(stage, seconds)
+    assert t.as_dict() == {"mapping": {"total_s": 0.5, "calls": 1, "mean_s": 0.5, "max_s": 0.5},
+                           "nbv": {"total_s": 0.9, "calls": 3, "mean_s": 0.3, "max_s": 0.6}}
 
 
 def test_supervisor_seeds_waits_for_every_capture_then_plans_each_waypoint():
