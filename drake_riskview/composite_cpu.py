@@ -546,64 +546,45 @@ def _project_iso_kernel(p_C, s, M, cam, mean2d, cov2d, conic):
         conic[i, 0], conic[i, 1], conic[i, 2] = syy / det, -sxy / det, sxx / det
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _iso_vjp(x, y, z, si, M, cam, gu, gv, gA, gB2, gC):
-    """(∂L/∂x, ∂L/∂y, ∂L/∂z, ∂L/∂s) of one splat's mean2d and conic at the camera-frame point
-    (x, y, z) with std si, from their gradients (gu, gv) and (gA, gB2, gC) (gB2: the conic's
-    off-diagonal entry's)."""
-    fx, fy = cam[0], cam[1]
-    a, b, c, d, xc, x_clamped, yc, y_clamped, m0, m1, q00, q01, q11 = _iso_terms(x, y, z, M, cam)
-    s2 = si * si
-    sxx, sxy, syy, det = _cov2d(q00, q01, q11, s2, cam[8])
-    A, B, C = syy / det, -sxy / det, sxx / det
-    gB = 0.5 * gB2
-    # ∂L/∂Σ = −Q G Q with Q = Σ⁻¹ and G the conic's gradient as a symmetric matrix.
-    t00, t01, t10, t11 = A * gA + B * gB, A * gB + B * gC, B * gA + C * gB, B * gB + C * gC
-    G00, G01 = -(t00 * A + t01 * B), -(t00 * B + t01 * C)
-    G10, G11 = -(t10 * A + t11 * B), -(t10 * B + t11 * C)
-    Gs01 = 0.5 * (G01 + G10)
-    g_s = 2.0 * si * (G00 * q00 + 2.0 * Gs01 * q01 + G11 * q11)
-    # ∂L/∂J = 2 s² G J M (G symmetric, M = R Rᵀ symmetric); J's free entries a, b, c, d.
-    g_a = 2.0 * s2 * (G00 * m0[0] + Gs01 * m1[0])
-    g_b = 2.0 * s2 * (G00 * m0[2] + Gs01 * m1[2])
-    g_c = 2.0 * s2 * (Gs01 * m0[1] + G11 * m1[1])
-    g_d = 2.0 * s2 * (Gs01 * m0[2] + G11 * m1[2])
-    iz = 1.0 / z
-    g_xc, g_yc = -g_b * fx * iz * iz, -g_d * fy * iz * iz
-    gz = -(g_a + gu * x) * fx * iz * iz - (g_c + gv * y) * fy * iz * iz
-    gz += 2.0 * (g_b * fx * xc + g_d * fy * yc) * iz * iz * iz
-    gx, gy = gu * fx * iz, gv * fy * iz
-    if x_clamped:
-        gz += g_xc * xc * iz  # xc = z · (the limit)
-    else:
-        gx += g_xc
-    if y_clamped:
-        gz += g_yc * yc * iz
-    else:
-        gy += g_yc
-    return gx, gy, gz, g_s
-
-
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _project_iso_backward_kernel(p_C, s, M, cam, g_mean2d, g_conic, g_p, g_s):
     """g_p [n, 3] = ∂L/∂p_C and g_s [n] = ∂L/∂s of `_project_iso_kernel`'s mean2d and conic
     (cov2d carries no gradient: the pairs' enumeration reads it detached; the depth z is p_C's
     own column, differentiated by the caller)."""
+    fx, fy = cam[0], cam[1]
     for i in range(p_C.shape[0]):
-        g_p[i, 0], g_p[i, 1], g_p[i, 2], g_s[i] = _iso_vjp(
-            p_C[i, 0], p_C[i, 1], p_C[i, 2], s[i], M, cam,
-            g_mean2d[i, 0], g_mean2d[i, 1], g_conic[i, 0], g_conic[i, 1], g_conic[i, 2])
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _project_iso_jacobian_kernel(p_C, s, M, cam, jac):
-    """jac [n, 5, 4]: ∂(mean2d, conic)/∂(p_C, s) per splat, one `_iso_vjp` per output row."""
-    for i in range(p_C.shape[0]):
-        for r in range(5):
-            e = np.zeros(5)
-            e[r] = 1.0
-            jac[i, r, 0], jac[i, r, 1], jac[i, r, 2], jac[i, r, 3] = _iso_vjp(
-                p_C[i, 0], p_C[i, 1], p_C[i, 2], s[i], M, cam, e[0], e[1], e[2], e[3], e[4])
+        x, y, z = p_C[i, 0], p_C[i, 1], p_C[i, 2]
+        a, b, c, d, xc, x_clamped, yc, y_clamped, m0, m1, q00, q01, q11 = _iso_terms(x, y, z, M, cam)
+        s2 = s[i] * s[i]
+        sxx, sxy, syy, det = _cov2d(q00, q01, q11, s2, cam[8])
+        A, B, C = syy / det, -sxy / det, sxx / det
+        gA, gB, gC = g_conic[i, 0], 0.5 * g_conic[i, 1], g_conic[i, 2]
+        # ∂L/∂Σ = −Q G Q with Q = Σ⁻¹ and G the conic's gradient as a symmetric matrix.
+        t00, t01, t10, t11 = A * gA + B * gB, A * gB + B * gC, B * gA + C * gB, B * gB + C * gC
+        G00, G01 = -(t00 * A + t01 * B), -(t00 * B + t01 * C)
+        G10, G11 = -(t10 * A + t11 * B), -(t10 * B + t11 * C)
+        Gs01 = 0.5 * (G01 + G10)
+        g_s[i] = 2.0 * s[i] * (G00 * q00 + 2.0 * Gs01 * q01 + G11 * q11)
+        # ∂L/∂J = 2 s² G J M (G symmetric, M = R Rᵀ symmetric); J's free entries a, b, c, d.
+        g_a = 2.0 * s2 * (G00 * m0[0] + Gs01 * m1[0])
+        g_b = 2.0 * s2 * (G00 * m0[2] + Gs01 * m1[2])
+        g_c = 2.0 * s2 * (Gs01 * m0[1] + G11 * m1[1])
+        g_d = 2.0 * s2 * (Gs01 * m0[2] + G11 * m1[2])
+        gu, gv = g_mean2d[i, 0], g_mean2d[i, 1]
+        iz = 1.0 / z
+        g_xc, g_yc = -g_b * fx * iz * iz, -g_d * fy * iz * iz
+        gz = -(g_a + gu * x) * fx * iz * iz - (g_c + gv * y) * fy * iz * iz
+        gz += 2.0 * (g_b * fx * xc + g_d * fy * yc) * iz * iz * iz
+        gx, gy = gu * fx * iz, gv * fy * iz
+        if x_clamped:
+            gz += g_xc * xc * iz  # xc = z · (the limit)
+        else:
+            gx += g_xc
+        if y_clamped:
+            gz += g_yc * yc * iz
+        else:
+            gy += g_yc
+        g_p[i, 0], g_p[i, 1], g_p[i, 2] = gx, gy, gz
 
 
 def project_isotropic(p_C: np.ndarray, s: np.ndarray, M: np.ndarray, cam: np.ndarray):
@@ -623,11 +604,3 @@ def project_isotropic_backward(p_C, s, M, cam, g_mean2d, g_conic):
     _project_iso_backward_kernel(p_C, s, M, cam, np.ascontiguousarray(g_mean2d),
                                  np.ascontiguousarray(g_conic), g_p, g_s)
     return g_p, g_s
-
-
-def project_isotropic_jacobian(p_C: np.ndarray, s: np.ndarray, M: np.ndarray, cam: np.ndarray) -> np.ndarray:
-    """[n, 5, 4] ∂(mean2d (2), conic (3))/∂(p_C (3), s) of `project_isotropic` per splat, the
-    rows of its backward with unit seeds (cov2d and the depth z = p_C's own column excluded)."""
-    jac = np.empty((p_C.shape[0], 5, 4), p_C.dtype)
-    _project_iso_jacobian_kernel(np.ascontiguousarray(p_C), np.ascontiguousarray(s), M, cam, jac)
-    return jac

@@ -43,7 +43,6 @@ from drake_riskview.render import (
     _enumerate_pairs,
     _gather_rows,
     _scatter_rows,
-    isotropic_constants,
     map_background,
     project_gaussians,
     project_index,
@@ -140,7 +139,7 @@ def _per_splat_fisher(gmap, camera, X_WC, keys, cfg, cw, create_graph, scored):
         few = scored is not None and not torch_ops
         with torch.no_grad() if few else contextlib.nullcontext():
             proj = project_gaussians(means, torch.exp(log_scales), quats, camera, X_WC, cfg.eps2d,
-                                     compiled=few)
+                                     compiled=False)
         if proj.index.shape[0] == 0:
             return None
         want = None if scored is None else scored[proj.index]  # [n] per projected splat
@@ -170,40 +169,9 @@ def _scored_rows(scored, n: int, device) -> torch.Tensor | None:
 def _scored_jacobian(proj, want: torch.Tensor, means, log_scales, quats, camera, X_WC,
                      eps2d: float) -> torch.Tensor:
     """`_projection_jacobian` [n, 6, nθ] of the splats `want` [n] bool of `proj` (the other rows
-    0), from a projection of those splats alone (`render.project_index`: row by row the same;
-    isotropic splats in closed form, `_isotropic_jacobian`), θ = means and, when ``log_scales``
-    requires grad, log-scales."""
+    0), from a projection of those splats alone (`render.project_index`: row by row the same),
+    θ = means and, when ``log_scales`` requires grad, log-scales."""
     idx = proj.index[want]
-    if quats is None and log_scales.shape[1] == 1:
-        jac_sub = _isotropic_jacobian(means.detach()[idx], log_scales.detach()[idx, 0],
-                                      log_scales.requires_grad, camera, X_WC, eps2d)
-    else:
-        jac_sub = _autograd_jacobian(idx, means, log_scales, quats, camera, X_WC, eps2d)
-    jac = jac_sub.new_zeros((proj.index.shape[0],) + tuple(jac_sub.shape[1:]))
-    jac[want] = jac_sub
-    return jac
-
-
-def _isotropic_jacobian(m, log_s, with_scales: bool, camera, X_WC, eps2d: float) -> torch.Tensor:
-    """[n, 6, 3 (+1 with_scales)] ∂(mean2d, conic, depth)/∂(means, log-scale) of isotropic
-    splats at m [n, 3] metres (world) with log-std log_s [n], compiled: the camera-frame
-    Jacobian of `composite_cpu.project_isotropic_jacobian` through p_C = R_CW (m − p_WC)."""
-    R_CW = X_WC[:3, :3].T.detach()
-    M, cam = isotropic_constants(camera, R_CW, eps2d)
-    R = R_CW.to(torch.float64).numpy()
-    t = X_WC[:3, 3].detach().to(torch.float64).numpy()
-    s = np.exp(log_s.to(torch.float64).numpy())
-    J = composite_cpu.project_isotropic_jacobian((m.to(torch.float64).numpy() - t) @ R.T, s, M, cam)
-    n = J.shape[0]
-    geo = np.concatenate([J[:, :, :3] @ R, np.broadcast_to(R[2], (n, 1, 3))], 1)  # [n, 6, 3]
-    if with_scales:
-        d_log_s = np.concatenate([J[:, :, 3] * s[:, None], np.zeros((n, 1))], 1)  # [n, 6]
-        geo = np.concatenate([geo, d_log_s[:, :, None]], 2)
-    return torch.from_numpy(np.ascontiguousarray(geo)).to(m.dtype)
-
-
-def _autograd_jacobian(idx, means, log_scales, quats, camera, X_WC, eps2d: float) -> torch.Tensor:
-    """[len(idx), 6, nθ] `_projection_jacobian` of the splats idx through torch's autograd."""
     leaves = [means.detach()[idx].requires_grad_(True)]
     if log_scales.requires_grad:
         leaves.append(log_scales.detach()[idx].requires_grad_(True))
@@ -211,7 +179,10 @@ def _autograd_jacobian(idx, means, log_scales, quats, camera, X_WC, eps2d: float
     q = None if quats is None else quats[idx]
     rows = torch.arange(idx.shape[0], device=idx.device)
     sub = project_index(leaves[0], torch.exp(ls), q, camera, X_WC, eps2d, rows, compiled=False)
-    return _projection_jacobian(sub, leaves, False)
+    jac_sub = _projection_jacobian(sub, leaves, False)
+    jac = jac_sub.new_zeros((proj.index.shape[0],) + tuple(jac_sub.shape[1:]))
+    jac[want] = jac_sub
+    return jac
 
 
 def _projection_jacobian(proj, thetas: list[torch.Tensor], create_graph: bool) -> torch.Tensor:

@@ -124,9 +124,8 @@ class _ProjectIsotropic(torch.autograd.Function):
         return torch.from_numpy(g_p), torch.from_numpy(g_s), None, None
 
 
-def isotropic_constants(camera: PinholeCamera, R_CW: torch.Tensor, eps2d: float):
-    """(M = R_CW R_CWᵀ [3, 3] float64, cam [9]) constants of the compiled isotropic projection
-    (`_ProjectIsotropic`, `composite_cpu.project_isotropic_jacobian`)."""
+def _compiled_projection(camera: PinholeCamera, R_CW: torch.Tensor, eps2d: float):
+    """(M = R_CW R_CWᵀ [3, 3] float64, cam [9]) constants of `_ProjectIsotropic`."""
     R = R_CW.detach().to(torch.float64).numpy()
     cam = np.array([camera.fx, camera.fy, camera.cx, camera.cy, *view_clamp_limits(camera), eps2d])
     return R @ R.T, cam
@@ -177,7 +176,7 @@ def project_index(
     s = scales[index]
     if (compiled and quats is None and s.shape[1] == 1 and means.device.type == "cpu"
             and not X_WC.requires_grad):
-        M, cam = isotropic_constants(camera, R_CW, eps2d)
+        M, cam = _compiled_projection(camera, R_CW, eps2d)
         mean2d, cov2d, conic = _ProjectIsotropic.apply(p_C.contiguous(), s[:, 0].contiguous(), M, cam)
         return Projected(index, mean2d, cov2d, conic, p_C[:, 2])
     x, y, z = p_C.unbind(-1)

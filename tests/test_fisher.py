@@ -3,16 +3,15 @@ squared-sum against its own definition, and ∂(Fisher)/∂yaw against finite di
 
 import math
 
-import numpy as np
 import pytest
 import torch
 
 from drake_riskview.camera import PinholeCamera, X_BC_from_mount, X_WC_from_pose, X_WC_torch
 from drake_riskview.config import RenderConfig
 from drake_riskview.errors import InputError
-from drake_riskview.fisher import _autograd_jacobian, _isotropic_jacobian, fisher_diagonal, naive_squared_sum
+from drake_riskview.fisher import fisher_diagonal, naive_squared_sum
 from drake_riskview.render import compositing_rules
-from drake_riskview.render_dense import render_dense, view_clamp_limits
+from drake_riskview.render_dense import render_dense
 from drake_riskview.splats import GaussianMap
 
 F64 = torch.float64
@@ -157,9 +156,8 @@ def test_float32_matches_float64():
 @pytest.mark.parametrize("create_graph", [False, True])  # compiled chain rule / torch ops
 def test_scored_splats_get_the_full_values_the_others_zero(kind, create_graph):
     """`scored`: the chain rule for some splats only. Every splat still renders (occludes), so
-    the scored rows equal the full call's (to rounding: isotropic splats take the compiled
-    projection and Jacobian there); leaving the others out of the map instead changes them
-    (they were occluded)."""
+    the scored rows equal the full call's bit for bit; leaving the others out of the map
+    instead changes them (they were occluded)."""
     gmap = tiny_map(kind, n=60, seed=3)
     gmap.opacity_logits.data += 2.0  # opaque enough that splats hide each other
     scored = torch.zeros(len(gmap), dtype=torch.bool)
@@ -168,7 +166,7 @@ def test_scored_splats_get_the_full_values_the_others_zero(kind, create_graph):
     part = fisher_diagonal(gmap, CAM, X0, param_set="full", create_graph=create_graph, scored=scored)
     alone = fisher_diagonal(gmap.select(scored), CAM, X0, param_set="full")
     for k in NAMES:
-        torch.testing.assert_close(part[k][scored], full[k][scored], rtol=1e-12, atol=0.0, msg=k)
+        assert torch.equal(part[k][scored], full[k][scored]), k
         assert not part[k][~scored].any(), k
         assert full[k][scored].abs().sum() > 0, k
     assert not torch.allclose(alone["means"], full["means"][scored], rtol=1e-3)
@@ -176,23 +174,3 @@ def test_scored_splats_get_the_full_values_the_others_zero(kind, create_graph):
     assert all(not v.any() for v in none.values())
     with pytest.raises(InputError, match="scored must be a bool array"):
         fisher_diagonal(gmap, CAM, X0, scored=torch.ones(3, dtype=torch.bool))
-
-
-@pytest.mark.parametrize("with_scales", [False, True])
-def test_compiled_isotropic_jacobian_matches_autograd_inside_and_beyond_the_view_clamp(with_scales):
-    """The closed-form Jacobian of the isotropic projection (`_isotropic_jacobian`) against
-    torch's autograd through `render.project_index`, for splats in view and splats far enough
-    off-axis that the EWA clamp binds (their x/z or y/z beyond the limits)."""
-    rng = np.random.default_rng(4)
-    n = 200
-    p_C = np.c_[rng.uniform(-3, 3, n), rng.uniform(-2.5, 2.5, n), rng.uniform(0.5, 4.0, n)]
-    lim = max(view_clamp_limits(CAM))
-    assert (np.abs(p_C[:, :2] / p_C[:, 2:]) > lim).any(axis=1).sum() > 20  # the clamp binds
-    X_WC = X0.clone()
-    means = torch.from_numpy(p_C @ X_WC[:3, :3].numpy().T + X_WC[:3, 3].numpy())
-    log_scales = torch.from_numpy(np.log(rng.uniform(0.02, 0.3, (n, 1)))).requires_grad_(with_scales)
-    idx = torch.arange(n)
-    ref = _autograd_jacobian(idx, means, log_scales, None, CAM, X_WC, 0.3)
-    got = _isotropic_jacobian(means, log_scales.detach()[:, 0], with_scales, CAM, X_WC, 0.3)
-    assert got.shape == ref.shape == (n, 6, 4 if with_scales else 3)
-    torch.testing.assert_close(got, ref, rtol=1e-9, atol=1e-9 * float(ref.abs().max()))
