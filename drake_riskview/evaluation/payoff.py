@@ -27,15 +27,12 @@ SCENES_DECLARED = 7  # the counted scenes the rule was declared over
 BESIDE = ("open_yard",)  # scenes reported beside the counted ones, not counted
 
 
-def payoff_rows(cells: list[dict]) -> list[dict]:
+def payoff_rows(cells: list[dict], claims: list[dict] | None = None) -> list[dict]:
     """One row per preset whose cells hold both `ours` and `nominal`: the counted scenes, the
-    scenes held / reversed (counted, and beside), goals, wall ratio, and the verdict."""
-    return _payoff_rows(cells, claim_rows(cells))
-
-
-def _payoff_rows(cells: list[dict], claims: list[dict]) -> list[dict]:
-    """`payoff_rows` on the summary's claim rows (Holm over each claim's cells in every preset,
-    as claims.md)."""
+    scenes held / reversed (counted, and beside), goals, wall ratio, and the verdict; read on
+    `claims`, the summary's claim rows (default `claim_rows(cells)`: Holm over each claim's
+    cells in every preset, as claims.md)."""
+    claims = claim_rows(cells) if claims is None else claims
     ours, nominal = Variant.OURS, Variant.NOMINAL
     beside = set(BESIDE)
     out = []
@@ -95,7 +92,7 @@ def payoff_markdown(cells: list[dict]) -> str:
     """The rule's table per preset and the primary endpoints at a glance, or "" when no preset
     holds both ours and nominal."""
     claims = claim_rows(cells)
-    rows = _payoff_rows(cells, claims)
+    rows = payoff_rows(cells, claims)
     if not rows:
         return ""
     table = [{"preset": r["preset"], "sensing": r["sensing"],
